@@ -1,0 +1,35 @@
+"""The one place for rvc-bt's exceptions.
+
+Every error raised across a boundary of ours is one of these, so callers (the CLI above all) can map
+them to exit codes and print a message that names the subject, what failed, and the remedy.
+"""
+
+from __future__ import annotations
+
+
+class RvcError(Exception):
+    """Base of every error rvc-bt raises on purpose."""
+
+
+class UsageError(RvcError, ValueError):
+    """Bad input from the user: a flag, a file, a parameter (CLI exit code 2)."""
+
+
+class RobotModelError(RvcError, ValueError):
+    """A robot description (URDF, frames, trocar point) that cannot drive the controller."""
+
+
+class ControlError(RvcError, RuntimeError):
+    """A controller request that cannot be formulated (wrong shapes, unknown mode)."""
+
+
+class WireError(RvcError, ValueError):
+    """A payload that does not decode under the wire contract (docs/wire.md)."""
+
+
+class DeviceError(RvcError, ConnectionError):
+    """A device that is missing, silent or refuses a request."""
+
+
+class NotAvailableError(RvcError, RuntimeError):
+    """A capability this build does not have yet; the message says which and why."""

@@ -1,0 +1,1 @@
+"""Robot and eye models: URDF text + trocar point → Pinocchio model with the controller's frames."""

@@ -1,0 +1,1 @@
+"""The simulated eye, robot and microscope: devices that talk to the executive only over Zenoh."""
