@@ -101,27 +101,29 @@ class TissueStep:
 
 @dataclass(frozen=True)
 class _Section:
-    """A point's position across a vein: lateral offset d (signed, along `lateral`), height e over the axis."""
+    """A point across a vein: lateral offset d (signed, along `lateral`) and height e over the axis."""
 
     d_m: float
     e_m: float
     lateral: Array  # unit xy vector, zero z
     axis_m: Array  # the axis point (3D) under the cross-section
+    radius_m: float  # outer radius of the vein there
+    lumen_m: float  # inner (lumen) radius there
 
 
 class _VeinGeometry:
     """Precomputed segments of one vein's centreline for fast cross-sections."""
 
     def __init__(self, vein: Any, eye: EyeGeometry) -> None:
-        pts = np.asarray(vein.centreline_m, dtype=float)[:, :2]
+        pts = np.asarray(vein.centreline_m, dtype=float)
         if pts.ndim != 2 or len(pts) < 2:
             raise ValueError(f"vein centreline: expected at least 2 points (N, 2), got shape {pts.shape}")
+        pts = pts[:, :2]
         self.a = pts[:-1]
         self.ab = pts[1:] - pts[:-1]
         self.len2 = np.maximum(np.einsum("ij,ij->i", self.ab, self.ab), 1e-30)
-        self.radius_m = float(vein.radius_m)
+        self.radii_m = np.broadcast_to(np.asarray(vein.radius_m, dtype=float), (len(pts),)).copy()
         self.wall_m = float(vein.wall_thickness_m)
-        self.lumen_m = max(self.radius_m - self.wall_m, 0.2 * self.radius_m)
         self.puncture_force_n = float(vein.puncture_force_n)
         self.eye = eye
 
@@ -134,10 +136,12 @@ class _VeinGeometry:
         seg = self.ab[i] / math.sqrt(self.len2[i])
         lateral = np.array([-seg[1], seg[0], 0.0])
         foot = feet[i]
+        radius = float(self.radii_m[i] + t[i] * (self.radii_m[i + 1] - self.radii_m[i]))
         d = float(diff[i] @ lateral[:2])
-        axis_z = float(self.eye.retina_height_m(foot[0], foot[1])) + self.radius_m
+        axis_z = float(self.eye.retina_height_m(foot[0], foot[1])) + radius
         return _Section(d_m=d, e_m=float(p[2]) - axis_z, lateral=lateral,
-                        axis_m=np.array([foot[0], foot[1], axis_z]))
+                        axis_m=np.array([foot[0], foot[1], axis_z]), radius_m=radius,
+                        lumen_m=max(radius - self.wall_m, 0.2 * radius))
 
 
 def _point(section: _Section, d_m: float, e_m: float) -> Array:
@@ -170,9 +174,9 @@ class TissueModel:
         self._veins = [_VeinGeometry(v, self.eye) for v in scene.veins]
         rng = np.random.default_rng([int(seed), 0x7155])
         spread = self.params.vein_stiffness_spread
-        self.vein_stiffness_n_m = [
-            self.params.vein_stiffness_n_m * (1.0 + spread * float(rng.uniform(-1.0, 1.0))) for _ in self._veins
-        ]
+        k_vein = self.params.vein_stiffness_n_m
+        self.vein_stiffness_n_m = [k_vein * (1.0 + spread * float(rng.uniform(-1.0, 1.0)))
+                                   for _ in self._veins]
         self.reset()
 
     def reset(self) -> None:
@@ -197,9 +201,14 @@ class TissueModel:
         n = self.eye.centre_m - point
         return np.asarray(n / np.linalg.norm(n))
 
-    def _event(self, kind: EventType, stamp_s: float, tip: Array, vein: int | None, force_n: float) -> TissueEvent:
-        return TissueEvent(type=kind, stamp_s=float(stamp_s), tip_m=(float(tip[0]), float(tip[1]), float(tip[2])),
-                           vein=vein, force_n=float(force_n))
+    def _event(self, kind: EventType, stamp_s: float, tip: Array, vein: int | None,
+               force_n: float) -> TissueEvent:
+        return TissueEvent(type=kind, stamp_s=float(stamp_s),
+                           tip_m=(float(tip[0]), float(tip[1]), float(tip[2])), vein=vein,
+                           force_n=float(force_n))
+
+    def _retina_contact(self, point: Array) -> _Contact:
+        return _Contact(point, self._retina_normal(point), self.params.retina_stiffness_n_m, None)
 
     def _press(self, nominal: Array, contact: _Contact) -> tuple[Array, float, float, float]:
         """Spring-in-series response: (actual tip, force, normal push-in of nominal, lateral drag)."""
@@ -212,10 +221,9 @@ class TissueModel:
         return tip, force, push, drag
 
     def _clamp_in_lumen(self, vein: int, nominal: Array) -> Array:
-        geo = self._veins[vein]
-        sec = geo.section(nominal)
+        sec = self._veins[vein].section(nominal)
         rho = math.hypot(sec.d_m, sec.e_m)
-        limit = self.params.lumen_margin * geo.lumen_m
+        limit = self.params.lumen_margin * sec.lumen_m
         if rho <= limit:
             return nominal.copy()
         s = limit / rho
@@ -266,7 +274,7 @@ class TissueModel:
         z, vein = self.scene.surface_height_m(float(point[0]), float(point[1]))
         point[2] = float(z)
         if vein is None:
-            self._contact = _Contact(point, self._retina_normal(point), self.params.retina_stiffness_n_m, None)
+            self._contact = self._retina_contact(point)
             self.state, self._vein = "retina_contact", None
             events.append(self._event("contact", stamp_s, point, None, 0.0))
             return self._in_contact(nominal, stamp_s, events)
@@ -274,7 +282,7 @@ class TissueModel:
         sec = geo.section(point)
         events.append(self._event("contact", stamp_s, point, vein, 0.0))
         self._vein = vein
-        if abs(sec.d_m) > self.params.slide_off_fraction * geo.radius_m:
+        if abs(sec.d_m) > self.params.slide_off_fraction * sec.radius_m:
             self.state, self._contact = "sliding", None
             return self._sliding(nominal, stamp_s, events)
         rho = max(math.hypot(sec.d_m, sec.e_m), 1e-12)
@@ -314,7 +322,7 @@ class TissueModel:
         geo = self._veins[vein]
         sec = geo.section(nominal)
         side = 1.0 if sec.d_m >= 0.0 else -1.0
-        d = side * max(abs(sec.d_m), geo.radius_m)
+        d = side * max(abs(sec.d_m), sec.radius_m)
         pushed = nominal + (d - sec.d_m) * sec.lateral
         retina_z = float(self.eye.retina_height_m(pushed[0], pushed[1]))
         if nominal[2] >= retina_z:
@@ -323,7 +331,7 @@ class TissueModel:
             tip[2] = max(float(nominal[2]), float(surface_z))
             return tip, 0.0
         point = np.array([pushed[0], pushed[1], retina_z])
-        self._contact = _Contact(point, self._retina_normal(point), self.params.retina_stiffness_n_m, None)
+        self._contact = self._retina_contact(point)
         self.state, self._vein = "retina_contact", None
         events.append(self._event("contact", stamp_s, point, None, 0.0))
         return self._in_contact(nominal, stamp_s, events)
@@ -334,20 +342,21 @@ class TissueModel:
         geo = self._veins[vein]
         sec = geo.section(nominal)
         rho = math.hypot(sec.d_m, sec.e_m)
-        if rho <= geo.lumen_m:
+        if rho <= sec.lumen_m:
             return nominal.copy(), 0.0
         if sec.e_m >= 0.0:
-            if rho >= geo.radius_m and sec.e_m >= 0.5 * geo.radius_m:  # pulled back out through the entry
+            if rho >= sec.radius_m and sec.e_m >= 0.5 * sec.radius_m:  # pulled back out through the entry
                 self.state, self._vein = "free", None
                 return self._from_free(nominal, stamp_s, events)
             return self._clamp_in_lumen(vein, nominal), 0.0
-        point = _point(sec, sec.d_m * geo.lumen_m / rho, sec.e_m * geo.lumen_m / rho)
+        point = _point(sec, sec.d_m * sec.lumen_m / rho, sec.e_m * sec.lumen_m / rho)
         normal = -((sec.d_m / rho) * sec.lateral + np.array([0.0, 0.0, sec.e_m / rho]))
         self._contact = _Contact(point, normal, self.vein_stiffness_n_m[vein], vein)
         self.state = "lower_wall"
         return self._on_lower_wall(nominal, stamp_s, events)
 
-    def _on_lower_wall(self, nominal: Array, stamp_s: float, events: list[TissueEvent]) -> tuple[Array, float]:
+    def _on_lower_wall(self, nominal: Array, stamp_s: float,
+                       events: list[TissueEvent]) -> tuple[Array, float]:
         contact = self._contact
         assert contact is not None and contact.vein is not None
         if float((nominal - contact.point_m) @ contact.normal) > 0.0:  # back into the lumen
@@ -367,9 +376,9 @@ class TissueModel:
         geo = self._veins[vein]
         sec = geo.section(nominal)
         rho = math.hypot(sec.d_m, sec.e_m)
-        if rho < geo.lumen_m:
+        if rho < sec.lumen_m:
             self.state = "in_lumen"
-        elif sec.e_m > 0.0 and rho >= geo.radius_m:
+        elif sec.e_m > 0.0 and rho >= sec.radius_m:
             self.state, self._vein = "free", None
         return nominal.copy()
 

@@ -127,10 +127,11 @@ def test_lower_wall_then_double_puncture() -> None:
     lower_wall_z = RADIUS - lumen
     steps = run(model, vertical(0.0, TOP + 5e-6, lower_wall_z - PUNCTURE_N / k_s - 5e-6, step=0.25e-6))
     states = [s.state for s in steps]
-    assert states.index("contact") < states.index("in_lumen") < states.index("lower_wall") < states.index("through")
+    order = [states.index(name) for name in ("contact", "in_lumen", "lower_wall", "through")]
+    assert order == sorted(order)
     doubles = events_of(steps, "double_puncture")
     assert len(doubles) == 1
-    i, event = doubles[0]
+    _, event = doubles[0]
     assert event.force_n >= PUNCTURE_N and event.vein == 0
     first_wall = states.index("lower_wall")
     assert steps[first_wall].tip_m[2] == pytest.approx(lower_wall_z, abs=0.5e-6)
