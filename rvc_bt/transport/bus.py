@@ -1,0 +1,285 @@
+"""Typed publish/subscribe and query/serve on a Zenoh session, through the one codec (docs/wire.md).
+
+A `TypedSubscriber` decodes in Zenoh's callback thread and keeps the latest good message; malformed
+payloads and failing user callbacks are counted and logged (rate-limited), never raised into Zenoh.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable
+from types import TracebackType
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from rvc_bt.errors import DeviceError, WireError
+from rvc_bt.log import get_logger
+from rvc_bt.transport.codec import decode, encode
+
+M = TypeVar("M")
+R = TypeVar("R")
+
+_log = get_logger("transport.bus")
+
+
+class _RateLimitedLog:
+    """Log the first event at once, then at most one line per `period_s` with the count suppressed."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self._period_s = period_s
+        self._last_s = -float("inf")
+        self._suppressed = 0
+        self._lock = threading.Lock()
+
+    def warning(self, event: str, **fields: Any) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last_s < self._period_s:
+                self._suppressed += 1
+                return
+            suppressed, self._suppressed, self._last_s = self._suppressed, 0, now
+        _log.warning(event, suppressed_since_last=suppressed, **fields)
+
+
+class _Waiter(Generic[M]):
+    def __init__(self, predicate: Callable[[M], bool]) -> None:
+        self.predicate = predicate
+        self.result: M | None = None
+        self.done = threading.Event()
+
+
+class TypedSubscriber(Generic[M]):
+    """Subscribe to `key`, decode each payload as `kind`, keep the latest, optionally call `on_message`.
+
+    `on_message` runs on a Zenoh thread: keep it short and thread-safe. Counters: `received` (good
+    messages), `errors` (payloads that did not decode; `last_error` holds the latest), `callback_errors`.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, kind: type[M],
+                 on_message: Callable[[M], None] | None = None) -> None:
+        self.key = key
+        self.kind = kind
+        self._on_message = on_message
+        self._lock = threading.Lock()
+        self._latest: M | None = None
+        self._latest_at_s: float | None = None
+        self._waiters: list[_Waiter[M]] = []
+        self.received = 0
+        self.errors = 0
+        self.callback_errors = 0
+        self.last_error: WireError | None = None
+        self._warn = _RateLimitedLog()
+        self._warn_callback = _RateLimitedLog()
+        self._closed = False
+        self._sub = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Runs on a Zenoh thread: nothing may escape from here.
+        try:
+            message = decode(sample.payload.to_bytes(), self.kind)
+        except Exception as exc:  # decode never raises; to_bytes may
+            message = WireError(f"{self.key}: payload unreadable: {exc}")
+        if isinstance(message, WireError):
+            with self._lock:
+                self.errors += 1
+                self.last_error = message
+                count = self.errors
+            self._warn.warning("malformed payload", key=self.key, kind=self.kind.__name__,
+                               error=str(message), errors=count)
+            return
+        with self._lock:
+            self._latest = message
+            self._latest_at_s = time.monotonic()
+            self.received += 1
+            waiters = list(self._waiters)
+        for waiter in waiters:
+            self._offer(waiter, message)
+        if self._on_message is not None:
+            try:
+                self._on_message(message)
+            except Exception as exc:  # a user bug must not kill Zenoh's thread
+                with self._lock:
+                    self.callback_errors += 1
+                self._warn_callback.warning("subscriber callback raised", key=self.key, error=repr(exc),
+                                   callback_errors=self.callback_errors)
+
+    def _offer(self, waiter: _Waiter[M], message: M) -> None:
+        if waiter.done.is_set():
+            return
+        try:
+            matched = waiter.predicate(message)
+        except Exception as exc:  # counted; the waiter keeps waiting
+            with self._lock:
+                self.callback_errors += 1
+            self._warn_callback.warning("wait_for predicate raised", key=self.key, error=repr(exc))
+            return
+        if matched:
+            waiter.result = message
+            waiter.done.set()
+
+    def latest(self) -> M | None:
+        """The newest good message, or None before the first one."""
+        with self._lock:
+            return self._latest
+
+    def age_s(self) -> float | None:
+        """Seconds (monotonic clock) since the newest good message arrived, or None before the first one."""
+        with self._lock:
+            return None if self._latest_at_s is None else time.monotonic() - self._latest_at_s
+
+    def wait_for(self, predicate: Callable[[M], bool], timeout_s: float) -> M | None:
+        """Block until the latest or a new message satisfies `predicate`; None on timeout or close."""
+        waiter: _Waiter[M] = _Waiter(predicate)
+        with self._lock:
+            current = self._latest
+            self._waiters.append(waiter)
+        try:
+            if current is not None:
+                self._offer(waiter, current)
+            waiter.done.wait(timeout_s)
+            return waiter.result
+        finally:
+            with self._lock:
+                self._waiters.remove(waiter)
+
+    def wait_first(self, timeout_s: float) -> M | None:
+        """Block until any message has arrived; None on timeout."""
+        return self.wait_for(lambda _m: True, timeout_s)
+
+    def close(self) -> None:
+        """Undeclare the subscriber and wake every waiter; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(zenoh.ZError):  # the session closed first: the subscriber went with it
+            self._sub.undeclare()
+        with self._lock:
+            waiters = list(self._waiters)
+        for waiter in waiters:
+            waiter.done.set()
+
+    def __enter__(self) -> TypedSubscriber[M]:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+class TypedPublisher:
+    """Publish encoded messages on one key; `express=True` skips batching (commands, e-stop)."""
+
+    def __init__(self, session: zenoh.Session, key: str, *, express: bool = False,
+                 priority: zenoh.Priority | None = None) -> None:
+        self.key = key
+        self.published = 0
+        self._pub = session.declare_publisher(key, express=express, priority=priority)
+        self._closed = False
+
+    def put(self, message: object, **encode_kw: Any) -> None:
+        """Encode and publish; raises WireError for an invalid message, DeviceError after close."""
+        payload = encode(message, **encode_kw)
+        try:
+            self._pub.put(payload)
+        except zenoh.ZError as exc:
+            raise DeviceError(f"publisher on {self.key!r}: put failed: {exc}") from exc
+        self.published += 1
+
+    def put_raw(self, payload: bytes) -> None:
+        """Publish bytes as they are (tests and replayers of recorded payloads)."""
+        try:
+            self._pub.put(payload)
+        except zenoh.ZError as exc:
+            raise DeviceError(f"publisher on {self.key!r}: put failed: {exc}") from exc
+
+    def close(self) -> None:
+        """Undeclare the publisher; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(zenoh.ZError):  # the session closed first
+            self._pub.undeclare()
+
+    def __enter__(self) -> TypedPublisher:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+def query(session: zenoh.Session, key: str, kind: type[M], timeout_s: float,
+          request: object | None = None) -> M:
+    """Ask the queryable on `key` and decode its first good reply as `kind`; blocks up to `timeout_s`.
+
+    Args:
+        request: an optional message sent with the query (encoded), e.g. a JsonMessage to sim_control.
+
+    Raises:
+        DeviceError: nobody answered in time, the server replied with an error, or the reply is malformed.
+    """
+    payload = encode(request) if request is not None else None
+    try:
+        replies = session.get(key, timeout=timeout_s, payload=payload)
+        problems: list[str] = []
+        for reply in replies:
+            if reply.ok is None:
+                err = reply.err
+                problems.append(f"error reply: {err.payload.to_string() if err is not None else '?'}")
+                continue
+            message = decode(reply.ok.payload.to_bytes(), kind)
+            if isinstance(message, WireError):
+                problems.append(f"malformed reply: {message}")
+                continue
+            return message
+    except zenoh.ZError as exc:
+        raise DeviceError(f"query {key!r}: Zenoh failed: {exc}") from exc
+    if problems:
+        raise DeviceError(f"query {key!r} for {kind.__name__}: no good reply: {'; '.join(problems)}")
+    raise DeviceError(f"query {key!r} for {kind.__name__}: nobody answered within {timeout_s:g} s "
+                      f"(is the device running and connected?)")
+
+
+def serve(session: zenoh.Session, key: str, reply: Callable[[], object]) -> zenoh.Queryable:
+    """Answer every query on `key` with `encode(reply())`; the caller undeclares the queryable.
+
+    `reply` runs on a Zenoh thread. If it raises, the querier gets an error reply naming the exception.
+    """
+    return _declare(session, key, lambda _query: reply())
+
+
+def serve_requests(session: zenoh.Session, key: str, kind: type[R],
+                   handler: Callable[[R], object]) -> zenoh.Queryable:
+    """Answer queries that carry a `kind` request with `encode(handler(request))` (e.g. sim_control)."""
+
+    def answer(query: zenoh.Query) -> object:
+        if query.payload is None:
+            raise WireError(f"{key}: expected a {kind.__name__} request payload, got none")
+        request = decode(query.payload.to_bytes(), kind)
+        if isinstance(request, WireError):
+            raise request
+        return handler(request)
+
+    return _declare(session, key, answer)
+
+
+def _declare(session: zenoh.Session, key: str, answer: Callable[[zenoh.Query], object]) -> zenoh.Queryable:
+    warn = _RateLimitedLog()
+
+    def on_query(query: zenoh.Query) -> None:
+        try:
+            payload = encode(answer(query))
+        except Exception as exc:  # reported to the querier instead
+            warn.warning("queryable handler failed", key=key, error=repr(exc))
+            with contextlib.suppress(zenoh.ZError):  # the querier is gone
+                query.reply_err(f"{key}: {type(exc).__name__}: {exc}")
+            return
+        try:
+            query.reply(key, payload)
+        except zenoh.ZError as exc:
+            warn.warning("queryable reply failed", key=key, error=str(exc))
+
+    return session.declare_queryable(key, on_query)
