@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import selectors
 import socket
 import subprocess
 import sys
@@ -79,3 +80,28 @@ def wait_until(condition: Callable[[], bool], timeout_s: float, period_s: float 
             return True
         time.sleep(period_s)
     return condition()
+
+
+def wait_for_line(proc: subprocess.Popen[str], needle: str, timeout_s: float) -> str:
+    """Read the child's stdout until a line containing `needle` (returned); raise on timeout or exit."""
+    assert proc.stdout is not None, "spawn the child with stdout piped (spawn_python does)"
+    deadline = time.monotonic() + timeout_s
+    seen: list[str] = []
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        while (left := deadline - time.monotonic()) > 0:
+            if not sel.select(timeout=min(left, 0.1)):
+                if proc.poll() is not None:
+                    break
+                continue
+            line = proc.stdout.readline()
+            if not line:
+                break  # EOF: the child exited
+            seen.append(line)
+            if needle in line:
+                return line
+    stderr = ""
+    if proc.poll() is not None and proc.stderr is not None:
+        stderr = proc.stderr.read()
+    raise AssertionError(f"child never printed {needle!r} within {timeout_s} s (exit={proc.poll()}); "
+                         f"stdout={''.join(seen)[-2000:]!r} stderr={stderr[-2000:]!r}")

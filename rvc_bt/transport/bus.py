@@ -215,6 +215,9 @@ def query(session: zenoh.Session, key: str, kind: type[M], timeout_s: float,
           request: object | None = None) -> M:
     """Ask the queryable on `key` and decode its first good reply as `kind`; blocks up to `timeout_s`.
 
+    While nobody answers (a device still starting, its declaration not yet routed here) the query is
+    repeated every 50 ms until `timeout_s` has passed.
+
     Args:
         request: an optional message sent with the query (encoded), e.g. a JsonMessage to sim_control.
 
@@ -222,25 +225,29 @@ def query(session: zenoh.Session, key: str, kind: type[M], timeout_s: float,
         DeviceError: nobody answered in time, the server replied with an error, or the reply is malformed.
     """
     payload = encode(request) if request is not None else None
-    try:
-        replies = session.get(key, timeout=timeout_s, payload=payload)
-        problems: list[str] = []
-        for reply in replies:
-            if reply.ok is None:
-                err = reply.err
-                problems.append(f"error reply: {err.payload.to_string() if err is not None else '?'}")
-                continue
-            message = decode(reply.ok.payload.to_bytes(), kind)
-            if isinstance(message, WireError):
-                problems.append(f"malformed reply: {message}")
-                continue
-            return message
-    except zenoh.ZError as exc:
-        raise DeviceError(f"query {key!r}: Zenoh failed: {exc}") from exc
-    if problems:
-        raise DeviceError(f"query {key!r} for {kind.__name__}: no good reply: {'; '.join(problems)}")
-    raise DeviceError(f"query {key!r} for {kind.__name__}: nobody answered within {timeout_s:g} s "
-                      f"(is the device running and connected?)")
+    deadline = time.monotonic() + timeout_s
+    problems: list[str] = []
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            for reply in session.get(key, timeout=max(left, 0.01), payload=payload):
+                if reply.ok is None:
+                    err = reply.err
+                    problems.append(f"error reply: {err.payload.to_string() if err is not None else '?'}")
+                    continue
+                message = decode(reply.ok.payload.to_bytes(), kind)
+                if isinstance(message, WireError):
+                    problems.append(f"malformed reply: {message}")
+                    continue
+                return message
+        except zenoh.ZError as exc:
+            raise DeviceError(f"query {key!r}: Zenoh failed: {exc}") from exc
+        if problems:
+            raise DeviceError(f"query {key!r} for {kind.__name__}: no good reply: {'; '.join(problems)}")
+        if deadline - time.monotonic() <= 0.05:
+            raise DeviceError(f"query {key!r} for {kind.__name__}: nobody answered within {timeout_s:g} s "
+                              f"(is the device running and connected?)")
+        time.sleep(0.05)
 
 
 def serve(session: zenoh.Session, key: str, reply: Callable[[], object]) -> zenoh.Queryable:
