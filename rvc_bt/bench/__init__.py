@@ -1,0 +1,1 @@
+"""Measurements behind `rvc-bt bench ...`: each module returns a JSON-ready dict of numbers."""

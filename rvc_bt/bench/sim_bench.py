@@ -1,0 +1,191 @@
+"""`bench sim`: how fast the simulator runs in lockstep with rendering, driven by a scripted Zenoh client.
+
+Also home of `SimClient`, the small lockstep client the bench and the simulator's tests use: it sends the
+command for the current state seq and waits for the next state (which arrives after its frame and truth).
+The simulator runs as a child process (`python -m sim`): rvc_bt never imports `sim`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import zenoh
+
+from rvc_bt.errors import DeviceError
+from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
+from rvc_bt.transport.codec import EStop, Frame, JsonMessage, RobotCommand, RobotState
+from rvc_bt.transport.keys import Keys
+from rvc_bt.transport.session import TransportConfig, open_session
+
+CONTROL_PERIOD_S = 1.0 / 60.0
+
+
+def free_loopback_endpoint() -> str:
+    """A Zenoh endpoint on a TCP port of 127.0.0.1 that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
+def frame_digest(frame: Frame) -> str:
+    """SHA-256 of a frame's header and pixels (equal digests: byte-identical frames)."""
+    h = hashlib.sha256(repr((frame.seq, frame.stamp_s, frame.width, frame.height, frame.encoding,
+                             frame.px_per_mm)).encode())
+    h.update(frame.image.tobytes())
+    return h.hexdigest()
+
+
+class SimClient:
+    """A lockstep client of the simulator: one `step(dq)` per control step; close() always.
+
+    Keeps every truth record and a digest of every frame (for determinism checks), plus the last frame.
+    """
+
+    def __init__(self, connect: Sequence[str], ns: str = "rvc", keep_frames: bool = False) -> None:
+        self.keys = Keys(ns)
+        self.session: zenoh.Session = open_session(TransportConfig(connect=tuple(connect), ns=ns))
+        self._lock = threading.Lock()
+        self.truths: list[dict[str, Any]] = []
+        self.frame_digests: list[str] = []
+        self.frames: list[Frame] = []
+        self.last_frame: Frame | None = None
+        self._keep_frames = keep_frames
+        self.states = TypedSubscriber(self.session, self.keys.robot_state, RobotState)
+        self.frame_sub = TypedSubscriber(self.session, self.keys.frame, Frame, self._on_frame)
+        self.truth_sub = TypedSubscriber(self.session, self.keys.sim_truth, JsonMessage, self._on_truth)
+        self.commands = TypedPublisher(self.session, self.keys.robot_command, express=True)
+        self.estops = TypedPublisher(self.session, self.keys.estop, express=True)
+        self.raw_commands = self.commands  # put_raw for garbage tests
+
+    def _on_frame(self, frame: Frame) -> None:
+        digest = frame_digest(frame)
+        with self._lock:
+            self.frame_digests.append(digest)
+            self.last_frame = frame
+            if self._keep_frames:
+                self.frames.append(frame)
+
+    def _on_truth(self, truth: JsonMessage) -> None:
+        if truth.kind == "truth":
+            with self._lock:
+                self.truths.append(truth.data)
+
+    def wait_ready(self, timeout_s: float = 20.0) -> RobotState:
+        """Block until the simulator's state arrives (it re-publishes every 0.2 s while waiting)."""
+        state = self.states.wait_first(timeout_s)
+        if state is None:
+            raise DeviceError(f"simulator: no robot_state on {self.keys.robot_state!r} within {timeout_s} s")
+        return state
+
+    def control(self, op: str, timeout_s: float = 10.0, **data: Any) -> dict[str, Any]:
+        """Ask the sim_control queryable (`status`, `scene`, `reset`); returns the reply's data."""
+        reply = query(self.session, self.keys.sim_control, JsonMessage, timeout_s,
+                      request=JsonMessage(kind="sim_control", data={"op": op, **data}))
+        return reply.data
+
+    def command(self, seq: int, stamp_s: float, dq: Sequence[float], deadline_s: float | None = None) -> None:
+        """Publish one command (deadline defaults to 3 control periods after `stamp_s`)."""
+        deadline = stamp_s + 3 * CONTROL_PERIOD_S if deadline_s is None else deadline_s
+        self.commands.put(RobotCommand(seq=seq, stamp_s=stamp_s, deadline_s=deadline,
+                                       dq=tuple(float(v) for v in dq), sender="sim-client"))
+
+    def step(self, dq: Sequence[float], deadline_s: float | None = None,
+             timeout_s: float = 10.0) -> RobotState:
+        """Send the command for the current state and wait for the next state (lockstep)."""
+        state = self.states.latest()
+        if state is None:
+            state = self.wait_ready(timeout_s)
+        self.command(state.seq, state.stamp_s, dq, deadline_s)
+        target = state.seq + 1
+        nxt = self.states.wait_for(lambda s: s.seq == target, timeout_s)
+        if nxt is None:
+            raise DeviceError(f"simulator: no robot_state seq {target} within {timeout_s} s after command "
+                              f"seq {state.seq}")
+        return nxt
+
+    def estop(self, engaged: bool) -> None:
+        """Engage or release the e-stop."""
+        self.estops.put(EStop(engaged=engaged, source="sim-client", stamp_s=time.time()))
+
+    def close(self) -> None:
+        """Undeclare everything and close the session."""
+        for item in (self.states, self.frame_sub, self.truth_sub, self.commands, self.estops):
+            item.close()
+        self.session.close()
+
+
+def start_simulator(args: Sequence[str], ready_timeout_s: float = 60.0) -> subprocess.Popen[str]:
+    """Start `python -m sim ARGS` and wait for its ready line; the caller stops it (terminate + wait)."""
+    proc = subprocess.Popen([sys.executable, "-m", "sim", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    assert proc.stdout is not None
+    deadline = time.monotonic() + ready_timeout_s
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if "rvc-bt sim ready" in line:
+            return proc
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    proc.wait()
+    raise DeviceError(f"simulator {list(args)!r} did not become ready within {ready_timeout_s} s "
+                      f"(exit code {proc.poll()})")
+
+
+def stop_simulator(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> int:
+    """SIGTERM the simulator and wait (kill after `timeout_s`); returns its exit code."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    if proc.stdout is not None:
+        proc.stdout.close()
+    return int(proc.returncode)
+
+
+def bench_sim(seed: int, duration_s: float) -> dict[str, Any]:
+    """Drive the simulator in lockstep with rendering for `duration_s` simulated seconds.
+
+    A scripted client sends a slow descent (then a hold) and waits for each state. Returns
+    `realtime_factor` (simulated s per wall s), `frames_per_s` (frames received per wall s), the step and
+    frame counts and the wall time. Starts and stops its own simulator on a free loopback port.
+    """
+    endpoint = free_loopback_endpoint()
+    proc = start_simulator(["--seed", str(seed), "--listen", endpoint])
+    client: SimClient | None = None
+    try:
+        client = SimClient([endpoint])
+        client.wait_ready()
+        steps = max(1, round(duration_s / CONTROL_PERIOD_S))
+        descent = [0.0, 0.0, -0.3e-3, 0.0, 0.0]
+        hold = [0.0] * 5
+        frames_before = len(client.frame_digests)
+        start = time.perf_counter()
+        for k in range(steps):
+            client.step(descent if k < steps // 2 else hold)
+        wall = time.perf_counter() - start
+        frames = len(client.frame_digests) - frames_before
+        sim_s = steps * CONTROL_PERIOD_S
+        return {"realtime_factor": sim_s / wall, "frames_per_s": frames / wall, "steps": steps,
+                "frames": frames, "sim_s": sim_s, "wall_s": wall, "seed": seed}
+    finally:
+        if client is not None:
+            client.close()
+        stop_simulator(proc)
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(bench_sim(int(sys.argv[1]) if len(sys.argv) > 1 else 0,
+                               float(sys.argv[2]) if len(sys.argv) > 2 else 5.0), indent=2))

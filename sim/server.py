@@ -1,0 +1,370 @@
+"""The simulator device process: the whole simulated rig (robot, eye, microscope) served on Zenoh.
+
+`SimRig` is the rig without the network: one `step()` integrates the robot, runs the needle–tissue physics,
+renders a frame when one is due and builds the truth record. `SimServer` puts it on the keys of DESIGN.md:
+publishes frame / robot_state / sim_truth, serves robot_description / camera_info / sim_control, and
+subscribes to robot_command and estop. Lockstep (default): one step per command whose seq equals the
+current state seq; real time: a wall-clock loop at 60 Hz. See docs/sim.md for the protocol.
+"""
+
+from __future__ import annotations
+
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+from rvc_bt.errors import UsageError
+from rvc_bt.log import get_logger
+from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, serve, serve_requests
+from rvc_bt.transport.codec import CameraInfo, EStop, Frame, JsonMessage, RobotCommand, RobotState
+from rvc_bt.transport.keys import Keys
+from rvc_bt.transport.session import TransportConfig, open_session
+from sim.clock import CONTROL_PERIOD_S, FRAME_RATE_HZ, LockstepClock, RealtimeClock
+from sim.motion import EyeMotion
+from sim.robot import SimRobot
+from sim.scene import EyeScene, make_scene
+from sim.tissue import TissueModel, TissueStep
+from sim.truth import TruthMetrics, truth_record
+
+Array = NDArray[np.float64]
+SHAFT_RADIUS_M = 55e-6
+TIP_RADIUS_M = 7.5e-6
+REPUBLISH_PERIOD_S = 0.2
+_log = get_logger("sim.server")
+
+
+@dataclass
+class StepOutput:
+    """What one step produced, ready to publish (frame first, then truth, then state)."""
+
+    frame: Frame | None
+    truth: JsonMessage
+    state: RobotState
+
+
+class SimRig:
+    """Scene + robot + tissue + renderer + eye motion for one seed; deterministic for seed and commands."""
+
+    def __init__(self, seed: int, motion: EyeMotion | None = None, render: bool = True) -> None:
+        self.seed = int(seed)
+        self.motion = motion or EyeMotion()
+        self.scene: EyeScene = make_scene(self.seed)
+        self.camera = self.scene.camera
+        self.robot = SimRobot()
+        self.tissue = TissueModel(self.scene, self.seed)
+        self.renderer: Any = None
+        if render:  # imported here so a physics-only rig (render=False) skips the renderer entirely
+            from sim.render import MicroscopeRenderer
+            self.renderer = MicroscopeRenderer(self.scene)
+        self.metrics = TruthMetrics()
+        self.step_index = 0
+        self.frame_seq = -1
+        self.ignored_commands = 0
+        self._physics, self._tip_m, self._offset_m = self._physics_at(0.0, 0.0)
+
+    def _physics_at(self, t_sim_s: float, stamp_s: float) -> tuple[TissueStep, Array, Array]:
+        offset = self.motion.offset_m(t_sim_s)
+        needle = self.robot.needle()
+        physics = self.tissue.step(needle.tip_m - offset, stamp_s)
+        return physics, physics.tip_m + offset, offset
+
+    def camera_info(self) -> CameraInfo:
+        """What the camera serves: resolution, px/mm, nominal frame rate."""
+        cam = self.camera
+        return CameraInfo(width=cam.width_px, height=cam.height_px, px_per_mm=cam.px_per_mm,
+                          frame_rate_hz=FRAME_RATE_HZ, name="sim-microscope")
+
+    def state(self, stamp_s: float) -> RobotState:
+        """The robot state as published (seq = steps done)."""
+        r = self.robot
+        return RobotState(seq=self.step_index, stamp_s=float(stamp_s), q=tuple(float(v) for v in r.q),
+                          dq=tuple(float(v) for v in r.dq), mode=r.mode, last_command_seq=r.last_command_seq,
+                          rejected_commands=r.rejected_commands + self.ignored_commands)
+
+    def render_frame(self, stamp_s: float, t_sim_s: float) -> Frame | None:
+        """Render the current needle into a frame (next frame seq); None when rendering is off."""
+        if self.renderer is None:
+            return None
+        from sim.render import NeedleRenderState
+
+        needle = self.robot.needle()
+        physics = self._physics
+        self.frame_seq += 1
+        image = self.renderer.render(
+            NeedleRenderState(holder_m=needle.holder_m, elbow_m=needle.elbow_m, tip_m=self._tip_m,
+                              shaft_radius_m=SHAFT_RADIUS_M, tip_radius_m=TIP_RADIUS_M,
+                              tip_in_lumen=physics.tip_in_lumen, indentation=physics.indentation),
+            self.frame_seq, retina_offset_m=self._offset_m if self.motion.enabled else None)
+        cam = self.camera
+        return Frame(seq=self.frame_seq, stamp_s=float(stamp_s), width=cam.width_px, height=cam.height_px,
+                     encoding="bgr8", px_per_mm=cam.px_per_mm, image=image)
+
+    def truth(self, stamp_s: float) -> JsonMessage:
+        """The truth record of the current step."""
+        needle = self.robot.needle()
+        u, v = (float(x) for x in self.camera.project(self._tip_m))
+        return JsonMessage(kind="truth", data=truth_record(
+            step=self.step_index, stamp_s=float(stamp_s), frame_seq=self.frame_seq, tip_m=self._tip_m,
+            nominal_tip_m=needle.tip_m, tip_px=(u, v), physics=self._physics, rcm_error_m=needle.rcm_error_m,
+            eye_offset_m=self._offset_m, metrics=self.metrics))
+
+    def initial(self, stamp_s: float) -> StepOutput:
+        """Outputs of step 0 (before any command): frame 0, truth and state 0."""
+        frame = self.render_frame(stamp_s, 0.0)
+        return StepOutput(frame=frame, truth=self.truth(stamp_s), state=self.state(stamp_s))
+
+    def step(self, now_s: float, next_stamp_s: float, frame_due: bool) -> StepOutput:
+        """Integrate one control period from `now_s`; outputs stamped `next_stamp_s` (the step's end)."""
+        self.robot.step(now_s)
+        self.step_index += 1
+        t_sim = self.step_index * CONTROL_PERIOD_S
+        self._physics, self._tip_m, self._offset_m = self._physics_at(t_sim, next_stamp_s)
+        needle = self.robot.needle()
+        self.metrics.update(needle.tip_m - self._offset_m, self._physics, next_stamp_s, needle.rcm_error_m)
+        frame = self.render_frame(next_stamp_s, t_sim) if frame_due else None
+        return StepOutput(frame=frame, truth=self.truth(next_stamp_s), state=self.state(next_stamp_s))
+
+    def scene_info(self, n_goals: int) -> dict[str, Any]:
+        """Vein geometry and goal candidates for evaluation (the sim_control "scene" reply)."""
+        rng = np.random.default_rng([self.seed, 0x60A1])
+        return {
+            "seed": self.seed,
+            "veins": [{"centreline_m": np.asarray(v.centreline_m).tolist(),
+                       "radius_m": np.asarray(v.radius_m).reshape(-1).tolist(),
+                       "puncture_force_n": float(v.puncture_force_n),
+                       "wall_thickness_m": float(v.wall_thickness_m)} for v in self.scene.veins],
+            "goal_candidates_px": [list(g) for g in self.scene.goal_candidates_px(n_goals, rng)],
+            "trocar_m": [float(x) for x in self.robot.description.trocar_m],
+        }
+
+
+@dataclass
+class SimConfig:
+    """How the device runs: seed, clock, eye motion, transport."""
+
+    seed: int = 0
+    realtime: bool = False
+    motion: EyeMotion = field(default_factory=EyeMotion)
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    render: bool = True
+
+
+class SimServer:
+    """The device process's main object: `run()` blocks until `stop()` (or SIGINT/SIGTERM via `main`)."""
+
+    def __init__(self, config: SimConfig) -> None:
+        self.config = config
+        self.keys = Keys(config.transport.ns)
+        self.clock: LockstepClock = RealtimeClock() if config.realtime else LockstepClock()
+        self._lock = threading.Lock()  # guards the rig between the loop and Zenoh callback threads
+        self.rig = SimRig(config.seed, config.motion, config.render)
+        self._inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._stop = threading.Event()
+        self.session: zenoh.Session | None = None
+        self._closables: list[Any] = []
+
+    # -- Zenoh callbacks (other threads): hand over to the loop ------------------------------------------
+
+    def _on_command(self, command: RobotCommand) -> None:
+        self._inbox.put(("command", command))
+
+    def _on_estop(self, estop: EStop) -> None:
+        self._inbox.put(("estop", estop))
+
+    def _status(self) -> dict[str, Any]:
+        rig = self.rig
+        return {"step": rig.step_index, "stamp_s": self.clock.now_s(), "sim_time_s": self.clock.sim_time_s(),
+                "seed": rig.seed, "mode": rig.robot.mode, "realtime": self.config.realtime,
+                "frame_seq": rig.frame_seq, "rejected_commands": rig.robot.rejected_commands,
+                "ignored_commands": rig.ignored_commands,
+                "malformed": {name: sub.errors for name, sub in self._subscribers.items()},
+                "motion": {"amplitude_m": rig.motion.amplitude_m, "frequency_hz": rig.motion.frequency_hz}}
+
+    def _control(self, request: JsonMessage) -> JsonMessage:
+        op = request.data.get("op")
+        if op == "status":
+            with self._lock:
+                return JsonMessage(kind="sim_control", data=self._status())
+        if op == "scene":
+            n = request.data.get("n", 20)
+            if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 1000:
+                raise UsageError(f"sim_control scene: 'n' must be an integer in 0..1000, got {n!r}")
+            with self._lock:
+                return JsonMessage(kind="sim_control", data=self.rig.scene_info(n))
+        if op == "reset":
+            seed = request.data.get("seed", self.rig.seed)
+            if not isinstance(seed, int) or isinstance(seed, bool):
+                raise UsageError(f"sim_control reset: 'seed' must be an integer, got {seed!r}")
+            done = threading.Event()
+            self._inbox.put(("reset", (seed, done)))
+            if not done.wait(30.0):
+                raise TimeoutError("sim_control reset: the simulation loop did not reset within 30 s")
+            with self._lock:
+                return JsonMessage(kind="sim_control", data=self._status())
+        raise UsageError(f"sim_control: unknown op {op!r} (expected 'status', 'scene' or 'reset')")
+
+    # -- publishing -------------------------------------------------------------------------------------
+
+    def _publish(self, out: StepOutput) -> None:
+        if out.frame is not None:
+            self._pub_frame.put(out.frame)
+        self._pub_truth.put(out.truth)
+        self._pub_state.put(out.state)
+        self._last_state = out.state
+        self._last_publish_s = time.monotonic()
+
+    def _open(self) -> None:
+        self.session = session = open_session(self.config.transport)
+        keys = self.keys
+        self._pub_frame = TypedPublisher(session, keys.frame)
+        self._pub_truth = TypedPublisher(session, keys.sim_truth)
+        self._pub_state = TypedPublisher(session, keys.robot_state, express=True)
+        self._subscribers = {
+            "robot_command": TypedSubscriber(session, keys.robot_command, RobotCommand, self._on_command),
+            "estop": TypedSubscriber(session, keys.estop, EStop, self._on_estop),
+        }
+        description = self.rig.robot.description
+        camera_info = self.rig.camera_info()
+        self._closables = [
+            self._pub_frame, self._pub_truth, self._pub_state, *self._subscribers.values(),
+            _Undeclare(serve(session, keys.robot_description, lambda: description)),
+            _Undeclare(serve(session, keys.camera_info, lambda: camera_info)),
+            _Undeclare(serve_requests(session, keys.sim_control, JsonMessage, self._control)),
+        ]
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; safe to call twice."""
+        for item in reversed(self._closables):
+            try:
+                item.close()
+            except Exception as exc:  # shutting down: log and keep closing the rest
+                _log.warning("close failed", item=repr(item), error=repr(exc))
+        self._closables = []
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def stop(self) -> None:
+        """Ask `run` to return (thread- and signal-safe)."""
+        self._stop.set()
+        self._inbox.put(("wake", None))
+
+    # -- the loop ---------------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        """Open the session, publish step 0, then step until stopped; always closes the session."""
+        try:
+            self._open()
+            with self._lock:
+                out = self.rig.initial(self.clock.now_s())
+            self._publish(out)
+            # One line on stdout that scripts and tests wait for (logs go to stderr).
+            print(f"rvc-bt sim ready ns={self.keys.ns} seed={self.config.seed} "
+                  f"realtime={self.config.realtime}", flush=True)
+            _log.info("simulator up", seed=self.config.seed, realtime=self.config.realtime, ns=self.keys.ns,
+                      listen=list(self.config.transport.listen), connect=list(self.config.transport.connect))
+            if self.config.realtime:
+                self._run_realtime()
+            else:
+                self._run_lockstep()
+        finally:
+            self.close()
+            _log.info("simulator down")
+
+    def _handle(self, kind: str, item: Any) -> RobotCommand | None:
+        """Apply an inbox item that is not a step; return a command for the caller to consider."""
+        if kind == "command":
+            return item  # type: ignore[no-any-return]
+        if kind == "estop":
+            with self._lock:
+                self.rig.robot.set_estop(item.engaged)
+                state = self.rig.state(self._last_state.stamp_s)
+            _log.warning("e-stop", engaged=item.engaged, source=item.source)
+            self._pub_state.put(state)
+            self._last_state = state
+        elif kind == "reset":
+            seed, done = item
+            with self._lock:
+                self.rig = SimRig(seed, self.config.motion, self.config.render)
+                self.clock.reset()
+                out = self.rig.initial(self.clock.now_s())
+            _log.info("reset", seed=seed)
+            self._publish(out)
+            done.set()
+        return None
+
+    def _run_lockstep(self) -> None:
+        while not self._stop.is_set():
+            wait = REPUBLISH_PERIOD_S - (time.monotonic() - self._last_publish_s)
+            try:
+                kind, item = self._inbox.get(timeout=max(wait, 0.0))
+            except queue.Empty:
+                self._pub_state.put(self._last_state)
+                self._last_publish_s = time.monotonic()
+                continue
+            command = self._handle(kind, item)
+            if command is None:
+                continue
+            with self._lock:
+                rig = self.rig
+                if command.seq != rig.step_index:
+                    rig.ignored_commands += 1  # stale, duplicate or from the future: not this step's
+                    continue
+                rig.robot.submit(command)
+                now = self.clock.now_s()
+                self.clock.advance()
+                out = rig.step(now, self.clock.now_s(), self.clock.frame_due())
+            self._publish(out)
+
+    def _run_realtime(self) -> None:
+        clock = self.clock
+        assert isinstance(clock, RealtimeClock)
+        while not self._stop.is_set():
+            clock.wait_next()
+            while True:
+                try:
+                    kind, item = self._inbox.get_nowait()
+                except queue.Empty:
+                    break
+                command = self._handle(kind, item)
+                if command is not None:
+                    with self._lock:
+                        self.rig.robot.submit(command)
+            with self._lock:
+                now = clock.now_s()
+                clock.advance()
+                out = self.rig.step(now, clock.now_s(), clock.frame_due())
+            self._publish(out)
+
+
+class _Undeclare:
+    """Adapter: give a Zenoh queryable a `close()` like our publishers and subscribers."""
+
+    def __init__(self, queryable: zenoh.Queryable) -> None:
+        self._queryable = queryable
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+
+
+def serve_forever(config: SimConfig) -> int:
+    """Run the device until SIGINT/SIGTERM; returns the exit code (0 on a clean shutdown)."""
+    server = SimServer(config)
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        server.stop()
+
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
