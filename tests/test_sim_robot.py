@@ -1,0 +1,160 @@
+"""The simulated robot (sim/robot.py): latency, limits, rejections, deadlines, e-stop; and eye motion."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from rvc_bt.errors import UsageError
+from sim.motion import EyeMotion
+from sim.robot import SimRobot
+
+DT = 1.0 / 60.0
+
+
+@dataclass
+class Cmd:
+    seq: int
+    deadline_s: float
+    dq: tuple[float, ...]
+
+
+@pytest.fixture
+def robot() -> SimRobot:
+    return SimRobot()
+
+
+def z_cmd(seq: int, vz: float, deadline_s: float = 1e9) -> Cmd:
+    return Cmd(seq, deadline_s, (0.0, 0.0, vz, 0.0, 0.0))
+
+
+def test_home_matches_the_spec(robot: SimRobot) -> None:
+    _, _, tip = robot.spec.home_points_m()
+    needle = robot.needle()
+    np.testing.assert_allclose(needle.tip_m, tip, atol=1e-9)
+    assert needle.rcm_error_m < 1e-9
+    assert robot.mode == "stopped"
+
+
+def test_one_step_of_latency(robot: SimRobot) -> None:
+    assert robot.submit(z_cmd(0, -1e-3))
+    robot.step(0.0)
+    assert np.all(robot.dq == 0.0)  # the command received this step drives the next one
+    robot.step(DT)
+    assert robot.dq[2] < 0.0 and robot.mode == "ok"
+
+
+def test_acceleration_and_velocity_limits_clip_and_count(robot: SimRobot) -> None:
+    v_max = robot.model.v_limit[2]
+    a_max = robot.model.a_limit[2]
+    for k in range(40):
+        robot.submit(z_cmd(k, -10 * v_max))
+        robot.step(k * DT)
+        assert abs(robot.dq[2]) <= v_max + 1e-15
+    assert robot.dq[2] == pytest.approx(-v_max)
+    assert robot.limits.velocity == 39  # every step that integrated a command
+    assert robot.limits.acceleration >= math.floor(v_max / (a_max * DT)) - 1
+    # the first integrated step moved by at most a_max·dt² of velocity change
+    fresh = SimRobot()
+    fresh.submit(z_cmd(0, -v_max))
+    fresh.step(0.0)
+    fresh.step(DT)
+    assert fresh.dq[2] == pytest.approx(-a_max * DT)
+
+
+def test_position_limit_clips_and_zeroes_velocity(robot: SimRobot) -> None:
+    lower = robot.model.q_lower[2]
+    robot.q[2] = lower + 1e-6
+    robot.dq[2] = -1e-3
+    robot.submit(z_cmd(0, -1e-3))
+    robot.step(0.0)
+    robot.submit(z_cmd(1, -1e-3))
+    robot.step(DT)
+    assert robot.q[2] == lower and robot.dq[2] == 0.0
+    assert robot.limits.position >= 1
+
+
+@pytest.mark.parametrize("command", [
+    Cmd(0, 1.0, (0.0, 0.0, math.nan, 0.0, 0.0)),
+    Cmd(0, 1.0, (0.0, 0.0, math.inf, 0.0, 0.0)),
+    Cmd(0, 1.0, (0.0, 0.0, 0.0)),
+    Cmd(0, math.nan, (0.0,) * 5),
+], ids=["nan", "inf", "wrong-length", "nan-deadline"])
+def test_malformed_commands_are_rejected_and_counted(robot: SimRobot, command: Cmd) -> None:
+    assert not robot.submit(command)
+    assert robot.rejected_commands == 1
+    robot.step(0.0)
+    robot.step(DT)
+    assert np.all(robot.dq == 0.0) and robot.mode == "stopped"
+
+
+def test_out_of_order_seq_is_rejected(robot: SimRobot) -> None:
+    assert robot.submit(z_cmd(5, -1e-3))
+    assert not robot.submit(z_cmd(5, -1e-3))
+    assert not robot.submit(z_cmd(3, -1e-3))
+    assert robot.submit(z_cmd(6, -1e-3))
+    assert robot.rejected_commands == 2 and robot.last_command_seq == 6
+
+
+def test_missed_deadline_brakes_to_zero(robot: SimRobot) -> None:
+    for k in range(10):
+        robot.submit(z_cmd(k, -1e-3, deadline_s=(k + 3) * DT))
+        robot.step(k * DT)
+    assert robot.dq[2] < 0.0
+    robot.step(10 * DT)  # no new command: the active one (seq 9, deadline 12·dt) still holds
+    assert robot.dq[2] < 0.0
+    robot.step(11 * DT)  # nothing newer arrived: the robot is without a command
+    assert np.all(robot.dq == 0.0) and robot.mode == "stopped"
+
+
+def test_expired_command_stops_within_one_step(robot: SimRobot) -> None:
+    for k in range(10):
+        robot.submit(z_cmd(k, -1e-3, deadline_s=(k + 3) * DT))
+        robot.step(k * DT)
+    robot.submit(z_cmd(10, -1e-3, deadline_s=10 * DT))  # already expired when it becomes active
+    robot.step(10 * DT)  # seq 9 still valid
+    assert robot.dq[2] < 0.0
+    robot.step(11 * DT)  # seq 10 active but expired: brake
+    assert np.all(robot.dq == 0.0) and robot.mode == "stopped"
+    q_stopped = robot.q.copy()
+    robot.step(12 * DT)
+    np.testing.assert_array_equal(robot.q, q_stopped)
+
+
+def test_estop_latches_until_released(robot: SimRobot) -> None:
+    for k in range(5):
+        robot.submit(z_cmd(k, -1e-3))
+        robot.step(k * DT)
+    robot.set_estop(True)
+    assert robot.mode == "estopped" and np.all(robot.dq == 0.0)
+    q = robot.q.copy()
+    for k in range(5, 10):
+        assert not robot.submit(z_cmd(k, -1e-3))
+        robot.step(k * DT)
+        assert np.all(robot.dq == 0.0) and robot.mode == "estopped"
+    np.testing.assert_array_equal(robot.q, q)
+    robot.set_estop(False)
+    assert robot.mode == "stopped"
+    robot.submit(z_cmd(10, -1e-3))
+    robot.step(10 * DT)
+    robot.step(11 * DT)
+    assert robot.mode == "ok" and robot.dq[2] < 0.0
+
+
+def test_eye_motion_is_smooth_mostly_z_and_zero_at_start() -> None:
+    motion = EyeMotion(amplitude_m=50e-6, frequency_hz=0.5)
+    np.testing.assert_allclose(motion.offset_m(0.0), 0.0, atol=1e-18)
+    ts = np.linspace(0.0, 4.0, 801)
+    offsets = np.array([motion.offset_m(t) for t in ts])
+    span = offsets.max(axis=0) - offsets.min(axis=0)
+    assert span[2] == pytest.approx(100e-6, rel=1e-3)
+    assert 0 < span[0] < 0.5 * span[2] and 0 < span[1] < 0.5 * span[2]
+    numeric = np.gradient(offsets[:, 2], ts)
+    analytic = np.array([motion.velocity_m_s(t)[2] for t in ts])
+    np.testing.assert_allclose(numeric[1:-1], analytic[1:-1], atol=2e-6)
+    assert not EyeMotion().enabled and np.all(EyeMotion().offset_m(1.0) == 0.0)
+    with pytest.raises(UsageError, match="amplitude"):
+        EyeMotion(amplitude_m=-1.0, frequency_hz=1.0)
