@@ -53,4 +53,4 @@ def get_logger(name: str) -> structlog.typing.FilteringBoundLogger:
     """Return a logger bound to a component name (configuring defaults on first use)."""
     if not _configured:
         configure_logging()
-    return structlog.get_logger(name).bind(component=name)  # type: ignore[no-any-return]
+    return structlog.get_logger(name).bind(component=name)

@@ -36,11 +36,12 @@ class EyeGeometry:
         """Eye centre: the retina sphere's centre, straight above the world origin."""
         return np.array([0.0, 0.0, self.retina_radius_m])
 
-    def retina_height_m(self, x_m: float | NDArray[np.float64], y_m: float | NDArray[np.float64]):  # type: ignore[no-untyped-def]
+    def retina_height_m(self, x_m: float | NDArray[np.float64],
+                        y_m: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Height (Z) of the retina surface below the point (x, y); valid inside the eye cup."""
         r2 = np.asarray(x_m) ** 2 + np.asarray(y_m) ** 2
         radius = self.retina_radius_m
-        return radius - np.sqrt(np.maximum(radius * radius - r2, 0.0))
+        return np.asarray(radius - np.sqrt(np.maximum(radius * radius - r2, 0.0)), dtype=float)
 
     def height_above_retina_m(self, point_m: Vec3) -> float:
         """Vertical distance from a point down to the retina surface (negative below it)."""

@@ -1,0 +1,58 @@
+"""`rvc-bt bench trials|mpc|sim|latency`: benchmarks that print a table and write `--json F`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from rvc_bt.errors import NotAvailableError
+
+NAME = "bench"
+HELP = "benchmarks: mpc (controller), sim (simulator speed), trials, latency"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("which", choices=("trials", "mpc", "sim", "latency"), help="what to measure")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the scenario")
+    parser.add_argument("--json", type=Path, help="write the summary as JSON to this file")
+    parser.add_argument("--procedures", type=int, default=5, help="mpc: number of randomized procedures")
+    parser.add_argument("--horizon", type=int, default=10, help="mpc: horizon length in control steps")
+    parser.add_argument("--duration", type=float, default=10.0, help="sim: simulated seconds to run")
+    parser.add_argument("--trials", type=int, default=200, help="trials: number of simulated eyes")
+
+
+def _print_stat(name: str, stat: dict[str, Any], unit: str) -> None:
+    if stat.get("median") is None:
+        print(f"  {name:<18} (no samples)")
+        return
+    print(f"  {name:<18} median {stat['median']:9.1f}  mean {stat['mean']:9.1f}  p95 {stat['p95']:9.1f}  "
+          f"p99 {stat['p99']:9.1f}  max {stat['max']:9.1f} {unit}")
+
+
+def run(args: argparse.Namespace) -> int:
+    summary: dict[str, Any]
+    if args.which == "mpc":
+        from rvc_bt.bench.mpc_bench import bench_mpc
+
+        summary = bench_mpc(seed=args.seed, procedures=args.procedures, horizon=args.horizon)
+        print(f"MPC: horizon {summary['horizon']}, {summary['variables']} variables, "
+              f"{summary['inequalities']} inequalities, {summary['solves']} closed-loop solves")
+        _print_stat("solve_us (QP)", summary["solve_us"], "µs")
+        _print_stat("tick_us (whole)", summary["tick_us"], "µs")
+        print(f"  RCM error max      {summary['rcm_error_max_um']:.2f} µm   statuses {summary['statuses']}")
+        ok = summary["rcm_error_max_um"] <= 10.0 and set(summary["statuses"]) == {"solved"}
+    elif args.which == "sim":
+        from rvc_bt.bench.sim_bench import bench_sim
+
+        summary = bench_sim(seed=args.seed, duration_s=args.duration)
+        print(f"Simulator (lockstep, rendering, over Zenoh): realtime factor {summary['realtime_factor']:.1f}, "
+              f"{summary['frames_per_s']:.0f} frames/s")
+        ok = True
+    else:
+        raise NotAvailableError(f"`bench {args.which}` needs the executive (issues 6 and 7); not built yet")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0 if ok else 1
