@@ -1,0 +1,75 @@
+"""Per-frame sensor noise and illumination drift, cheap and deterministic per (scene, frame index).
+
+Fresh Gaussian noise per frame costs more than the whole render budget, so a small bank of noise images
+is drawn once per scene and each frame picks one and a shift from a hash of its frame index. Noise is
+stored as two saturating uint8 halves (positive, negative) so applying it is two OpenCV calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.scene import FundusAppearance
+
+BANK_SIZE = 8
+SHIFT_RANGE_PX = 32
+FRAME_RATE_HZ = 30.0
+
+
+def mix_hash(*values: int) -> int:
+    """SplitMix64-style hash of integers: a stable per-frame pseudo-random number (no global RNG)."""
+    x = 0x9E3779B97F4A7C15
+    for v in values:
+        x ^= (int(v) & 0xFFFFFFFFFFFFFFFF) + 0x9E3779B97F4A7C15 + ((x << 6) & 0xFFFFFFFFFFFFFFFF) + (x >> 2)
+        x &= 0xFFFFFFFFFFFFFFFF
+        x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+        x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+        x ^= x >> 31
+    return x
+
+
+@dataclass(frozen=True, eq=False)
+class NoiseBank:
+    """Precomputed noise images, larger than the frame by SHIFT_RANGE_PX, as positive/negative uint8 parts."""
+
+    positive: NDArray[np.uint8]  # (BANK_SIZE, H + S, W + S, 3)
+    negative: NDArray[np.uint8]
+    key: int
+
+    @classmethod
+    def build(cls, height_px: int, width_px: int, sigma: float, key: int) -> NoiseBank:
+        """Draw the bank from `key` with per-pixel Gaussian noise of `sigma` grey levels, lightly correlated."""
+        rng = np.random.default_rng(key)
+        shape = (BANK_SIZE, height_px + SHIFT_RANGE_PX, width_px + SHIFT_RANGE_PX, 3)
+        noise = rng.standard_normal(shape, dtype=np.float32)
+        for i in range(BANK_SIZE):  # a touch of spatial correlation, as a demosaiced sensor has
+            noise[i] = cv2.GaussianBlur(noise[i], (0, 0), 0.5)
+        noise *= np.float32(sigma) / max(float(noise.std()), 1e-6)
+        rounded = np.rint(noise)
+        positive = np.clip(rounded, 0, 255).astype(np.uint8)
+        negative = np.clip(-rounded, 0, 255).astype(np.uint8)
+        return cls(positive, negative, key)
+
+    def apply(self, frame: NDArray[np.uint8], frame_index: int) -> None:
+        """Add this frame's noise to `frame` in place (saturating)."""
+        h, w = frame.shape[:2]
+        r = mix_hash(self.key, frame_index)
+        k = r % BANK_SIZE
+        dy = (r >> 8) % SHIFT_RANGE_PX
+        dx = (r >> 16) % SHIFT_RANGE_PX
+        cv2.add(frame, self.positive[k, dy:dy + h, dx:dx + w], dst=frame)
+        cv2.subtract(frame, self.negative[k, dy:dy + h, dx:dx + w], dst=frame)
+
+
+def illumination_gain(look: FundusAppearance, frame_index: int) -> float:
+    """Slow global brightness drift at this frame: 1 plus two slow sinusoids of the eye's amplitude."""
+    t_s = frame_index / FRAME_RATE_HZ
+    f1, f2 = look.drift_freqs_hz
+    p1, p2 = look.drift_phases_rad
+    wave = 0.7 * math.sin(2 * math.pi * f1 * t_s + p1) + 0.3 * math.sin(2 * math.pi * f2 * t_s + p2)
+    return 1.0 + look.drift_amplitude * wave

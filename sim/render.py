@@ -1,0 +1,254 @@
+"""The simulated microscope: renders an eye scene with the needle, its shadow and the sensor, in ~ms a frame.
+
+`MicroscopeRenderer(scene)` precomputes the static retina (texture + veins), the vignette and a noise
+bank; `render(needle, frame_index, retina_offset_m)` then crops the (possibly shifted) retina, presses in
+an indentation, darkens the needle's soft shadow, composites the shaded, depth-of-field-blurred needle in
+a small ROI, and applies illumination drift and noise. Output is BGR uint8, deterministic for
+(scene, frame_index, inputs).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from rvc_bt.errors import UsageError
+from sim.noise import NoiseBank, illumination_gain, mix_hash
+from sim.render_fundus import build_background, build_illumination
+from sim.render_tube import BlurLaw, TubePiece, TubeRaster, clip_segment, render_bands
+from sim.scene import EyeScene
+
+MARGIN_PX = 48
+LUMEN_HIDDEN_M = 45e-6
+INDENT_FULL_DEPTH_M = 80e-6
+SHAFT_SHADOW_PIECES = 2
+SHADOW_BASE_SIGMA_PX = 0.6
+_BLOOD_BGR = np.array([30.0, 30.0, 110.0], np.float32)
+_METAL_BGR = np.array([0.97, 0.98, 1.0], np.float32)
+
+
+@dataclass(frozen=True)
+class NeedleRenderState:
+    """World points of the ACTUAL (deflected) needle and its contact state, as the renderer needs them."""
+
+    holder_m: NDArray[np.float64]
+    elbow_m: NDArray[np.float64]
+    tip_m: NDArray[np.float64]
+    shaft_radius_m: float = 55e-6
+    tip_radius_m: float = 7.5e-6
+    tip_in_lumen: bool = False
+    # (vein index, x_m, y_m, depth_m): vein pressed down at (x, y) in the eye frame (as EyeScene queries).
+    indentation: tuple[int, float, float, float] | None = None
+
+
+class MicroscopeRenderer:
+    """Renders frames of one scene; construct once per scene (~0.3 s), then `render` per frame."""
+
+    def __init__(self, scene: EyeScene) -> None:
+        self.scene = scene
+        self.camera = scene.camera
+        self._background = build_background(scene, MARGIN_PX)
+        self._illumination = build_illumination(scene)
+        look = scene.appearance
+        self._noise = NoiseBank.build(self.camera.height_px, self.camera.width_px, look.noise_sigma,
+                                      mix_hash(scene.seed, look.texture_seed, 7))
+        self._clip_lo = (-MARGIN_PX, -MARGIN_PX)
+        self._clip_hi = (self.camera.width_px + MARGIN_PX, self.camera.height_px + MARGIN_PX)
+
+    # --- public -----------------------------------------------------------------------------------------
+
+    def background(self, retina_offset_m: NDArray[np.float64] | None = None) -> NDArray[np.uint8]:
+        """The retina alone (no needle, illumination, noise), shifted by the eye offset."""
+        cam = self.camera
+        h, w = cam.height_px, cam.width_px
+        dx_px, dy_px = self._offset_px(retina_offset_m)
+        if dx_px == 0.0 and dy_px == 0.0:
+            return self._background[MARGIN_PX:MARGIN_PX + h, MARGIN_PX:MARGIN_PX + w].copy()
+        # Content moves by +d: output pixel p shows canvas pixel p - d + margin, bilinear between 4 crops.
+        sx, sy = MARGIN_PX - dx_px, MARGIN_PX - dy_px
+        ix, iy = math.floor(sx), math.floor(sy)
+        fx, fy = sx - ix, sy - iy
+        limit_x, limit_y = 2 * MARGIN_PX - 1, 2 * MARGIN_PX - 1
+        if not (0 <= ix <= limit_x and 0 <= iy <= limit_y):
+            raise UsageError(f"render: retina offset ({retina_offset_m}) m moves the eye more than "
+                             f"{MARGIN_PX - 1} px; expected |offset| < {(MARGIN_PX - 1) / cam.px_per_m:.6f} m")
+        bg = self._background
+        top = cv2.addWeighted(bg[iy:iy + h, ix:ix + w], 1.0 - fx, bg[iy:iy + h, ix + 1:ix + 1 + w], fx, 0.0)
+        bottom = cv2.addWeighted(bg[iy + 1:iy + 1 + h, ix:ix + w], 1.0 - fx,
+                                 bg[iy + 1:iy + 1 + h, ix + 1:ix + 1 + w], fx, 0.0)
+        return np.asarray(cv2.addWeighted(top, 1.0 - fy, bottom, fy, 0.0), np.uint8)
+
+    def render(self, needle: NeedleRenderState, frame_index: int,
+               retina_offset_m: NDArray[np.float64] | None = None) -> NDArray[np.uint8]:
+        """Render one (H, W, 3) uint8 BGR frame of the needle over the (offset) retina."""
+        offset = self._check_offset(retina_offset_m)
+        frame = self.background(offset)
+        if needle.indentation is not None:
+            self._draw_indentation(frame, needle, offset)
+        self._draw_shadow(frame, needle, offset)
+        self._draw_needle(frame, needle)
+        gain = illumination_gain(self.scene.appearance, frame_index)
+        cv2.multiply(frame, self._illumination, dst=frame, scale=gain / 255.0)
+        self._noise.apply(frame, frame_index)
+        return frame
+
+    # --- helpers ----------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _check_offset(retina_offset_m: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        if retina_offset_m is None:
+            return np.zeros(3)
+        off = np.asarray(retina_offset_m, dtype=np.float64).reshape(-1)
+        if off.shape not in ((2,), (3,)) or not np.all(np.isfinite(off)):
+            raise UsageError(f"render: retina_offset_m must be 2 or 3 finite numbers (m), got {retina_offset_m!r}")
+        return np.concatenate([off, np.zeros(3 - off.shape[0])])
+
+    def _offset_px(self, retina_offset_m: NDArray[np.float64] | None) -> tuple[float, float]:
+        if retina_offset_m is None:
+            return 0.0, 0.0
+        s = self.camera.px_per_m
+        return float(retina_offset_m[0]) * s, -float(retina_offset_m[1]) * s
+
+    def _retina_z(self, xy_m: NDArray[np.float64], offset: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Height of the moved retina below world XY points (N, 2)."""
+        return np.asarray(self.scene.eye.retina_height_m(xy_m[:, 0] - offset[0], xy_m[:, 1] - offset[1])
+                          + offset[2], np.float64)
+
+    def _needle_chain(self, needle: NeedleRenderState) -> list[tuple[NDArray[np.float64], NDArray[np.float64],
+                                                                    float, float, float, float]]:
+        """(a, b, r_a, r_b, tipdist_a, tipdist_b) world pieces: the shaft clipped to the view, then the tip."""
+        holder = np.asarray(needle.holder_m, np.float64)
+        elbow = np.asarray(needle.elbow_m, np.float64)
+        tip = np.asarray(needle.tip_m, np.float64)
+        tip_len = float(np.linalg.norm(tip - elbow))
+        shaft_len = float(np.linalg.norm(elbow - holder))
+        uv = self.camera.project(np.stack([holder, elbow]))
+        chain = []
+        span = clip_segment(uv[0], uv[1], self._clip_lo, self._clip_hi)
+        if span is not None and span[1] > span[0]:
+            a = holder + span[0] * (elbow - holder)
+            b = holder + span[1] * (elbow - holder)
+            da = tip_len + (1.0 - span[0]) * shaft_len
+            db = tip_len + (1.0 - span[1]) * shaft_len
+            chain.append((a, b, needle.shaft_radius_m, needle.shaft_radius_m, da, db))
+        chain.append((elbow, tip, needle.shaft_radius_m, needle.tip_radius_m, tip_len, 0.0))
+        return chain
+
+    def _draw_needle(self, frame: NDArray[np.uint8], needle: NeedleRenderState) -> None:
+        cam = self.camera
+        s = cam.px_per_m
+        pieces = []
+        for a, b, ra, rb, da, db in self._needle_chain(needle):
+            pa, pb = cam.project(a), cam.project(b)
+            axis = b - a
+            # A steep cylinder sends less of the coaxial light back into the objective: darker shaft.
+            cos_tilt = math.hypot(axis[0], axis[1]) / max(float(np.linalg.norm(axis)), 1e-12)
+            pieces.append(TubePiece((pa[0], pa[1]), (pb[0], pb[1]), ra * s, rb * s, float(a[2]), float(b[2]),
+                                    da, db, cap0=True, cap1=db > 0.0, tone=0.55 + 0.45 * cos_tilt))
+        law = BlurLaw(cam.base_sigma_px, cam.defocus_sigma_px_per_mm * 1e3, cam.focal_plane_z_m,
+                      cam.depth_of_field_m / 2.0, cam.max_defocus_sigma_px)
+        brightness = self.scene.appearance.needle_brightness
+        in_lumen = needle.tip_in_lumen
+
+        def shade(ras: TubeRaster) -> NDArray[np.float32]:
+            lat = ras.lateral
+            body = 0.42 + 0.58 * np.sqrt(np.maximum(1.0 - lat * lat, 0.0))
+            spec = np.exp(-((lat + 0.3) / 0.22) ** 2)
+            grey = (150.0 * body * ras.tone + 95.0 * spec) * brightness
+            colour = grey[..., None] * _METAL_BGR
+            alpha = ras.coverage
+            if in_lumen:
+                hidden = np.clip((LUMEN_HIDDEN_M - ras.aux) / 10e-6, 0.0, 1.0)  # soft 10 µm transition
+                colour = colour + hidden[..., None] * (_BLOOD_BGR - colour) * 0.85
+                alpha = alpha * (1.0 - 0.7 * hidden)
+            layer = np.empty(alpha.shape + (4,), np.float32)
+            layer[..., :3] = colour * alpha[..., None]
+            layer[..., 3] = alpha
+            return layer
+
+        for layer, x0, y0 in render_bands(pieces, law, shade, self._clip_lo, self._clip_hi):
+            self._composite(frame, layer, x0, y0, over=True)
+
+    def _draw_shadow(self, frame: NDArray[np.uint8], needle: NeedleRenderState,
+                     offset: NDArray[np.float64]) -> None:
+        look, cam = self.scene.appearance, self.camera
+        s = cam.px_per_m
+        light = np.asarray(look.light_offset_per_height, np.float64)
+        pieces = []
+        for a, b, ra, rb, _, db in self._needle_chain(needle):
+            n_sub = SHAFT_SHADOW_PIECES if db > 0.0 else 1
+            ts = np.linspace(0.0, 1.0, n_sub + 1)
+            pts = a[None, :] + ts[:, None] * (b - a)[None, :]
+            rads = ra + ts * (rb - ra)
+            heights = np.maximum(pts[:, 2] - self._retina_z(pts[:, :2], offset), 0.0)
+            strength = look.shadow_strength * np.exp(-heights / look.shadow_decay_height_m)
+            if float(strength.max()) < 0.02:
+                continue
+            uv = cam.project(pts[:, :2] + heights[:, None] * light[None, :])
+            for i in range(n_sub):
+                pieces.append(TubePiece((uv[i, 0], uv[i, 1]), (uv[i + 1, 0], uv[i + 1, 1]),
+                                        rads[i] * s, rads[i + 1] * s, heights[i], heights[i + 1],
+                                        float(strength[i]), float(strength[i + 1]),
+                                        cap0=True, cap1=not (db == 0.0 and i == n_sub - 1)))
+        if not pieces:
+            return
+        law = BlurLaw(SHADOW_BASE_SIGMA_PX, look.shadow_sigma_px_per_mm * 1e3, 0.0, 0.0, cam.max_defocus_sigma_px)
+
+        def shade(ras: TubeRaster) -> NDArray[np.float32]:
+            # aux carries the shadow strength, interpolated along each piece.
+            return (ras.coverage * ras.aux)[..., None].astype(np.float32)
+
+        for layer, x0, y0 in render_bands(pieces, law, shade, self._clip_lo, self._clip_hi):
+            self._composite(frame, layer, x0, y0, over=False)
+
+    def _draw_indentation(self, frame: NDArray[np.uint8], needle: NeedleRenderState,
+                          offset: NDArray[np.float64]) -> None:
+        assert needle.indentation is not None
+        index, x_m, y_m, depth_m = needle.indentation
+        if not 0 <= index < len(self.scene.veins):
+            raise UsageError(f"render: indentation vein index {index} outside 0..{len(self.scene.veins) - 1}")
+        strength = float(np.clip(depth_m / INDENT_FULL_DEPTH_M, 0.0, 1.5))
+        if strength <= 0.0:
+            return
+        cam = self.camera
+        _, r_m, _ = self.scene.veins[index].closest(np.array([x_m, y_m]))
+        radius_px = (1.3 * r_m + 0.8 * depth_m) * cam.px_per_m
+        u, v = cam.project(np.array([x_m + offset[0], y_m + offset[1]]))
+        half = int(math.ceil(2.2 * radius_px)) + 2
+        x0, y0 = int(round(u)) - half, int(round(v)) - half
+        size = 2 * half + 1
+        gy, gx = np.mgrid[y0:y0 + size, x0:x0 + size].astype(np.float32)
+        rho = np.sqrt((gx - u) ** 2 + (gy - v) ** 2) / np.float32(radius_px)
+        darken = 1.0 - 0.5 * strength * np.exp(-(rho ** 2) * 1.5)
+        ring = 0.14 * strength * np.exp(-(((rho - 1.2) / 0.15) ** 2))
+        fx0, fy0 = max(x0, 0), max(y0, 0)
+        fx1, fy1 = min(x0 + size, cam.width_px), min(y0 + size, cam.height_px)
+        if fx1 <= fx0 or fy1 <= fy0:
+            return
+        sl = (slice(fy0 - y0, fy1 - y0), slice(fx0 - x0, fx1 - x0))
+        roi = frame[fy0:fy1, fx0:fx1].astype(np.float32)
+        roi = roi * darken[sl][..., None] + ring[sl][..., None] * (255.0 - roi) * 0.6
+        frame[fy0:fy1, fx0:fx1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
+
+    def _composite(self, frame: NDArray[np.uint8], layer: NDArray[np.float32], x0: int, y0: int,
+                   over: bool) -> None:
+        """Blend a layer into the frame: `over` premultiplies BGRA over it, else darkens by a 1-channel layer."""
+        cam = self.camera
+        h, w = layer.shape[:2]
+        fx0, fy0 = max(x0, 0), max(y0, 0)
+        fx1, fy1 = min(x0 + w, cam.width_px), min(y0 + h, cam.height_px)
+        if fx1 <= fx0 or fy1 <= fy0:
+            return
+        sub = layer[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
+        roi = frame[fy0:fy1, fx0:fx1]
+        # Saturating uint8 arithmetic (OpenCV SIMD): error below one grey level, several times faster.
+        keep = cv2.convertScaleAbs(np.ascontiguousarray(sub[..., -1]), alpha=-255.0, beta=255.0)
+        keep3 = cv2.merge([keep, keep, keep])
+        out = cv2.multiply(roi, keep3, scale=1.0 / 255.0)
+        if over:
+            out = cv2.add(out, cv2.convertScaleAbs(np.ascontiguousarray(sub[..., :3])))
+        frame[fy0:fy1, fx0:fx1] = out

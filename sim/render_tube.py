@@ -1,0 +1,315 @@
+"""Rasterize tapered tubes (the needle and its shadow) into a small ROI, and blur them with a per-pixel sigma.
+
+A tube is a chain of `TubePiece`s in image pixels. `rasterize` gives, per ROI pixel, the antialiased
+coverage of the union, the signed lateral position across the nearest piece (−1…1, for shading) and the
+linearly interpolated per-piece scalars (height, distance from the tip). `blur_variable` blurs a layer
+with a sigma that varies per pixel by blending a small stack of uniformly blurred copies; big sigmas are
+blurred at reduced resolution so a strongly defocused shaft stays cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+F32 = NDArray[np.float32]
+STACK_SIGMAS_PX = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
+
+
+@dataclass(frozen=True)
+class TubePiece:
+    """One straight, linearly tapered piece from p0 to p1 (pixels); q and aux interpolate along it.
+
+    q drives the blur (height above focus or above the retina); aux is a free scalar (the needle carries
+    the distance from its tip, the shadow its strength).
+    """
+
+    p0: tuple[float, float]
+    p1: tuple[float, float]
+    r0: float
+    r1: float
+    q0: float = 0.0
+    q1: float = 0.0
+    aux0: float = 0.0
+    aux1: float = 0.0
+    cap0: bool = True
+    cap1: bool = True
+    tone: float = 1.0
+
+
+@dataclass
+class TubeRaster:
+    """Per-pixel results of `rasterize` over one ROI (all (h, w) float32 except `piece`)."""
+
+    coverage: F32
+    lateral: F32
+    q: F32
+    aux: F32
+    tone: F32
+    signed_dist: F32
+
+
+def clip_segment(p0: NDArray[np.float64], p1: NDArray[np.float64], lo: tuple[float, float],
+                 hi: tuple[float, float]) -> tuple[float, float] | None:
+    """Liang–Barsky: the parameter range [t0, t1] of p0→p1 inside the box lo..hi, or None if outside."""
+    t0, t1 = 0.0, 1.0
+    d = p1 - p0
+    for axis in (0, 1):
+        for p, q in ((-d[axis], p0[axis] - lo[axis]), (d[axis], hi[axis] - p0[axis])):
+            if abs(p) < 1e-12:
+                if q < 0:
+                    return None
+                continue
+            r = q / p
+            if p < 0:
+                t0 = max(t0, r)
+            else:
+                t1 = min(t1, r)
+            if t0 > t1:
+                return None
+    return t0, t1
+
+
+def sub_piece(pc: TubePiece, t0: float, t1: float) -> TubePiece:
+    """The part of a piece between parameters t0 < t1; cut ends lose their round cap."""
+    def lerp(a: float, b: float, t: float) -> float:
+        return a + t * (b - a)
+    return TubePiece(
+        (lerp(pc.p0[0], pc.p1[0], t0), lerp(pc.p0[1], pc.p1[1], t0)),
+        (lerp(pc.p0[0], pc.p1[0], t1), lerp(pc.p0[1], pc.p1[1], t1)),
+        lerp(pc.r0, pc.r1, t0), lerp(pc.r0, pc.r1, t1), lerp(pc.q0, pc.q1, t0), lerp(pc.q0, pc.q1, t1),
+        lerp(pc.aux0, pc.aux1, t0), lerp(pc.aux0, pc.aux1, t1),
+        cap0=pc.cap0 and t0 <= 0.0, cap1=pc.cap1 and t1 >= 1.0, tone=pc.tone)
+
+
+def clip_piece(pc: TubePiece, lo: tuple[float, float], hi: tuple[float, float]) -> TubePiece | None:
+    """The part of a piece whose axis lies inside the box lo..hi, or None."""
+    span = clip_segment(np.array(pc.p0), np.array(pc.p1), lo, hi)
+    if span is None or span[1] <= span[0]:
+        return None
+    return pc if span == (0.0, 1.0) else sub_piece(pc, *span)
+
+
+@dataclass(frozen=True)
+class BlurLaw:
+    """sigma(q) = min(base + per_unit·max(|q − centre| − dead, 0), cap), in pixels."""
+
+    base_px: float
+    per_unit_px: float
+    centre: float = 0.0
+    dead: float = 0.0
+    cap_px: float = 16.0
+
+    def sigma(self, q: NDArray[np.floating] | float) -> NDArray[np.float32]:
+        """Blur sigma (px) at scalar value(s) q."""
+        excess = np.maximum(np.abs(np.asarray(q, np.float32) - np.float32(self.centre)) - np.float32(self.dead), 0)
+        return np.minimum(np.float32(self.base_px) + excess * np.float32(self.per_unit_px),
+                          np.float32(self.cap_px)).astype(np.float32)
+
+    def q_reach(self, sigma_px: float) -> float:
+        """Largest |q − centre| whose sigma stays at or below sigma_px."""
+        if sigma_px < self.base_px:
+            return -1.0
+        if sigma_px >= self.cap_px:
+            return math.inf
+        return self.dead + (sigma_px - self.base_px) / max(self.per_unit_px, 1e-30)
+
+
+def band_piece(pc: TubePiece, law: BlurLaw, lo_px: float, hi_px: float) -> TubePiece | None:
+    """The part of a piece whose sigma lies in [lo_px, hi_px] (its hull when that is two pieces), or None."""
+    def inside(reach: float) -> tuple[float, float] | None:
+        """t-interval where |q(t) − centre| <= reach."""
+        a, b = pc.q0 - law.centre, pc.q1 - law.centre
+        if reach < 0:
+            return None
+        if abs(b - a) < 1e-15:
+            return (0.0, 1.0) if abs(a) <= reach else None
+        t_lo, t_hi = sorted(((-reach - a) / (b - a), (reach - a) / (b - a)))
+        t0, t1 = max(t_lo, 0.0), min(t_hi, 1.0)
+        return (t0, t1) if t1 > t0 else None
+    upper = inside(law.q_reach(hi_px))
+    if upper is None:
+        return None
+    lower = inside(law.q_reach(lo_px)) if lo_px > law.base_px else None
+    t0, t1 = upper
+    if lower is not None and lower[0] <= t0 + 1e-9 and lower[1] >= t1 - 1e-9:
+        return None  # all of it is sharper than the band
+    if lower is not None:  # drop a sharper end the band does not need
+        if lower[0] <= t0 + 1e-9:
+            t0 = max(t0, lower[1])
+        elif lower[1] >= t1 - 1e-9:
+            t1 = min(t1, lower[0])
+    if t1 <= t0:
+        return None
+    return pc if (t0, t1) == (0.0, 1.0) else sub_piece(pc, t0, t1)
+
+
+def pieces_bbox(pieces: list[TubePiece], margin_px: float) -> tuple[float, float, float, float]:
+    """(x_min, y_min, x_max, y_max) of the pieces grown by their radius plus `margin_px`."""
+    xs = [c for pc in pieces for c in (pc.p0[0] - pc.r0, pc.p1[0] - pc.r1, pc.p0[0] + pc.r0, pc.p1[0] + pc.r1)]
+    ys = [c for pc in pieces for c in (pc.p0[1] - pc.r0, pc.p1[1] - pc.r1, pc.p0[1] + pc.r0, pc.p1[1] + pc.r1)]
+    return min(xs) - margin_px, min(ys) - margin_px, max(xs) + margin_px, max(ys) + margin_px
+
+
+def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_px: float = 1e9) -> TubeRaster:
+    """Coverage and interpolated attributes of the union of `pieces` over the ROI [y0:y0+h, x0:x0+w].
+
+    Each piece is evaluated only within `reach_px` of its surface; pixels farther from every piece get
+    the largest q of all pieces (they only matter as blur halos, which are empty that far out).
+    """
+    best_sd = np.full((h, w), np.inf, np.float32)
+    coverage = np.zeros((h, w), np.float32)
+    lateral = np.zeros((h, w), np.float32)
+    q = np.full((h, w), max(max(pc.q0, pc.q1) for pc in pieces), np.float32)
+    aux = np.zeros((h, w), np.float32)
+    tone = np.zeros((h, w), np.float32)
+    for pc in pieces:
+        bx0, by0, bx1, by1 = pieces_bbox([pc], reach_px + 1.0)
+        cx0, cy0 = max(int(math.floor(bx0)) - x0, 0), max(int(math.floor(by0)) - y0, 0)
+        cx1, cy1 = min(int(math.ceil(bx1)) - x0 + 1, w), min(int(math.ceil(by1)) - y0 + 1, h)
+        if cx1 <= cx0 or cy1 <= cy0:
+            continue
+        sl = (slice(cy0, cy1), slice(cx0, cx1))
+        gx = np.arange(x0 + cx0, x0 + cx1, dtype=np.float32)[None, :]
+        gy = np.arange(y0 + cy0, y0 + cy1, dtype=np.float32)[:, None]
+        dx, dy = pc.p1[0] - pc.p0[0], pc.p1[1] - pc.p0[1]
+        length = max(math.hypot(dx, dy), 1e-3)
+        ux, uy = dx / length, dy / length
+        ax, ay = gx - np.float32(pc.p0[0]), gy - np.float32(pc.p0[1])
+        along = ax * np.float32(ux) + ay * np.float32(uy)
+        lat = ax * np.float32(-uy) + ay * np.float32(ux)
+        t = np.clip(along / np.float32(length), 0.0, 1.0)
+        r = np.float32(pc.r0) + t * np.float32(pc.r1 - pc.r0)
+        dist = np.abs(lat)
+        end_cov: F32 | float = 1.0
+        if pc.cap0:
+            dist = np.where(along < 0, np.sqrt(along * along + lat * lat), dist)
+        else:
+            end_cov = np.clip(along + 0.5, 0.0, 1.0)
+        if pc.cap1:
+            over = along - np.float32(length)
+            dist = np.where(over > 0, np.sqrt(over * over + lat * lat), dist)
+        else:
+            end_cov = np.minimum(end_cov, np.clip(np.float32(length) - along + 0.5, 0.0, 1.0))
+        cov = np.clip(r - dist + 0.5, 0.0, 1.0) * end_cov
+        sd = dist - r
+        win = sd < best_sd[sl]
+        best_sd[sl] = np.where(win, sd, best_sd[sl])
+        lateral[sl] = np.where(win, np.clip(lat / np.maximum(r, 0.5), -1.0, 1.0), lateral[sl])
+        q[sl] = np.where(win, np.float32(pc.q0) + t * np.float32(pc.q1 - pc.q0), q[sl])
+        aux[sl] = np.where(win, np.float32(pc.aux0) + t * np.float32(pc.aux1 - pc.aux0), aux[sl])
+        tone[sl] = np.where(win, np.float32(pc.tone), tone[sl])
+        coverage[sl] = np.maximum(coverage[sl], cov)
+    return TubeRaster(coverage, lateral, q, aux, tone, best_sd)
+
+
+def _blur_uniform(layer: F32, sigma_px: float) -> F32:
+    """Gaussian blur; sigmas above 2 px run on a downsampled copy."""
+    if sigma_px <= 0.0:
+        return layer
+    if sigma_px <= 2.0:
+        return np.asarray(cv2.GaussianBlur(layer, (0, 0), sigma_px), np.float32).reshape(layer.shape)
+    f = min(2 ** int(math.floor(math.log2(sigma_px / 1.5))), 8)
+    h, w = layer.shape[:2]
+    if h % f or w % f:  # pad to a multiple of f so down- and up-sampling stay aligned
+        padded = np.zeros((-(-h // f) * f, -(-w // f) * f, *layer.shape[2:]), np.float32)
+        padded[:h, :w] = layer
+        return _blur_uniform(padded, sigma_px)[:h, :w]
+    small = cv2.resize(layer, (w // f, h // f), interpolation=cv2.INTER_AREA)
+    s_small = math.sqrt(max(sigma_px * sigma_px - 0.25 * f * f, 0.25)) / f
+    small = cv2.GaussianBlur(small, (0, 0), s_small)
+    big = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    return np.asarray(big, np.float32).reshape(layer.shape)
+
+
+def _level_coordinate(sigma_px: F32) -> F32:
+    """Continuous index into STACK_SIGMAS_PX: linear below 1 px, log2 above."""
+    s = np.asarray(sigma_px, np.float32)
+    return np.where(s < 1.0, s, 1.0 + np.log2(np.maximum(s, 1.0))).astype(np.float32)
+
+
+def blur_variable(layer: F32, sigma_px: F32) -> F32:
+    """Blur a (h, w, c) layer so each pixel sees about its own sigma."""
+    level = np.clip(_level_coordinate(sigma_px), 0.0, len(STACK_SIGMAS_PX) - 1.0)
+    lo, hi = int(math.floor(float(level.min()))), int(math.ceil(float(level.max())))
+    out = np.zeros_like(layer)
+    for k in range(lo, hi + 1):
+        weight = np.clip(1.0 - np.abs(level - np.float32(k)), 0.0, 1.0)
+        if not weight.any():
+            continue
+        out += _blur_uniform(layer, STACK_SIGMAS_PX[k]) * weight[..., None]
+    return out
+
+
+Shader = Callable[[TubeRaster], F32]
+# (downscale factor, lowest sigma, highest sigma) of each band; neighbours cross-fade over FADE_PX.
+BANDS = ((1, 0.0, 3.0), (4, 2.0, 1e9))
+FADE_PX = (2.0, 3.0)
+ROI_ALIGN = 2  # _blur_uniform pads odd sizes itself; even sizes avoid that copy
+
+
+def _sharp_weight(sigma_px: F32) -> F32:
+    """Weight of the full-resolution band: 1 below FADE_PX[0], 0 above FADE_PX[1]."""
+    return np.clip((np.float32(FADE_PX[1]) - sigma_px) / np.float32(FADE_PX[1] - FADE_PX[0]), 0.0, 1.0)
+
+
+def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
+                 view_lo: tuple[float, float], view_hi: tuple[float, float]) -> list[tuple[F32, int, int]]:
+    """Render the tube as full-resolution layers (layer, x0, y0), sharp parts at full and blurry at 1/4 res.
+
+    The shader turns a raster into a premultiplied (h, w, c) layer; its output is blurred per pixel by
+    `law` and cross-faded between bands so the sum of the returned layers is the whole tube.
+    """
+    out: list[tuple[F32, int, int]] = []
+    for factor, lo, hi in BANDS:
+        band = [b for pc in pieces if (b := band_piece(pc, law, lo, hi)) is not None]
+        band = [c for pc in band if (c := clip_piece(pc, view_lo, view_hi)) is not None]
+        if not band:
+            continue
+        f = float(factor)
+        scaled = [TubePiece(((pc.p0[0] + 0.5) / f - 0.5, (pc.p0[1] + 0.5) / f - 0.5),
+                            ((pc.p1[0] + 0.5) / f - 0.5, (pc.p1[1] + 0.5) / f - 0.5),
+                            pc.r0 / f, pc.r1 / f, pc.q0, pc.q1, pc.aux0, pc.aux1, pc.cap0, pc.cap1, pc.tone)
+                  for pc in band]
+        sigma_max = min(float(law.sigma(np.array([q for pc in band for q in (pc.q0, pc.q1)])).max()), hi)
+        x_lo, y_lo, x_hi, y_hi = pieces_bbox(scaled, 3.0 * sigma_max / f + 2.0)
+        x0, y0 = int(math.floor(x_lo)), int(math.floor(y_lo))
+        w = -(-(int(math.ceil(x_hi)) - x0 + 1) // ROI_ALIGN) * ROI_ALIGN
+        h = -(-(int(math.ceil(y_hi)) - y0 + 1) // ROI_ALIGN) * ROI_ALIGN
+        ras = rasterize(scaled, x0, y0, w, h, reach_px=3.0 * sigma_max / f + 2.0)
+        sigma = law.sigma(ras.q)
+        weight = _sharp_weight(sigma) if factor == 1 else 1.0 - _sharp_weight(sigma)
+        layer = shader(ras) * weight[..., None]
+        if factor == 1:
+            layer = blur_variable(layer, sigma)
+        else:
+            # Rasterizing at 1/f and upsampling bilinearly already blurs by about 0.5·f px.
+            low_sigma = np.sqrt(np.maximum(sigma * sigma - np.float32(0.25 * f * f), 0.0)) / np.float32(f)
+            layer = blur_variable(layer, low_sigma.astype(np.float32))
+        cropped = _crop_visible(layer, pad=1 if factor > 1 else 0)
+        if cropped is None:
+            continue
+        layer, cy, cx = cropped
+        x0, y0 = x0 + cx, y0 + cy
+        if factor > 1:
+            lh, lw = layer.shape[:2]
+            big = cv2.resize(layer, (lw * factor, lh * factor), interpolation=cv2.INTER_LINEAR)
+            layer = np.asarray(big, np.float32).reshape(lh * factor, lw * factor, layer.shape[2])
+        out.append((layer, x0 * factor, y0 * factor))
+    return out
+
+
+def _crop_visible(layer: F32, pad: int, threshold: float = 1.0 / 512.0) -> tuple[F32, int, int] | None:
+    """Crop a layer to where its last channel (alpha or strength) exceeds `threshold`; (crop, row0, col0)."""
+    mask = (layer[..., -1] > threshold).astype(np.uint8)
+    c0, r0, cw, rh = cv2.boundingRect(mask)
+    if cw == 0 or rh == 0:
+        return None
+    r1, c1 = min(r0 + rh + pad, layer.shape[0]), min(c0 + cw + pad, layer.shape[1])
+    r0, c0 = max(r0 - pad, 0), max(c0 - pad, 0)
+    return layer[r0:r1, c0:c1], r0, c0

@@ -1,0 +1,138 @@
+"""Retinal veins of the simulated eye: one vein's geometry and wall strength, and the random network generator.
+
+A vein is a tube lying ON the retina: its centreline is an XY polyline in the world frame (points ~30 µm
+apart), its radius varies slowly along it (diameters 60–120 µm), and its wall has a per-vein thickness and
+puncture force. The generator draws a few curved main veins across the view plus thinner branches that
+leave them at bifurcations; crossings happen where main veins meet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rvc_bt.errors import UsageError
+
+FloatArray = NDArray[np.float64]
+
+MIN_RADIUS_M = 30e-6
+MAX_RADIUS_M = 60e-6
+STEP_M = 30e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Vein:
+    """One vein: centreline (K, 2) world XY in metres, radius (K,) per point, and its wall properties."""
+
+    centreline_m: FloatArray
+    radius_m: FloatArray
+    puncture_force_n: float
+    wall_thickness_m: float
+
+    def __post_init__(self) -> None:
+        c, r = np.asarray(self.centreline_m), np.asarray(self.radius_m)
+        if c.ndim != 2 or c.shape[1] != 2 or c.shape[0] < 2:
+            raise UsageError(f"Vein.centreline_m: expected shape (K>=2, 2), got {c.shape}")
+        if r.shape != (c.shape[0],):
+            raise UsageError(f"Vein.radius_m: expected shape ({c.shape[0]},), got {r.shape}")
+
+    @property
+    def segment_count(self) -> int:
+        """Number of polyline segments (points − 1)."""
+        return int(self.centreline_m.shape[0] - 1)
+
+    def closest(self, xy_m: NDArray[np.floating]) -> tuple[float, float, int]:
+        """Return (lateral distance to the centreline, radius there, segment index) for one XY point."""
+        p = np.asarray(xy_m, dtype=np.float64)[:2]
+        a = self.centreline_m[:-1]
+        ab = self.centreline_m[1:] - a
+        len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30)
+        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / len2, 0.0, 1.0)
+        nearest = a + t[:, None] * ab
+        d2 = np.einsum("ij,ij->i", p - nearest, p - nearest)
+        k = int(np.argmin(d2))
+        radius = float(self.radius_m[k] + t[k] * (self.radius_m[k + 1] - self.radius_m[k]))
+        return float(math.sqrt(d2[k])), radius, k
+
+    def point_at(self, index: int, fraction: float = 0.0) -> FloatArray:
+        """World XY of the point `fraction` of the way along segment `index`."""
+        a, b = self.centreline_m[index], self.centreline_m[min(index + 1, self.segment_count)]
+        return np.asarray(a + fraction * (b - a), dtype=np.float64)
+
+    def heading_at(self, index: int) -> FloatArray:
+        """Unit XY direction of segment `index`."""
+        d = self.centreline_m[index + 1] - self.centreline_m[index]
+        return np.asarray(d / max(float(np.linalg.norm(d)), 1e-30), dtype=np.float64)
+
+
+def _walk(rng: np.random.Generator, start_m: FloatArray, heading_rad: float, length_m: float,
+          curvature_per_m: float, bounds_m: tuple[float, float]) -> FloatArray:
+    """Random smooth walk: heading driven by a low-pass random curvature; stops outside the bounds box."""
+    steps = max(int(length_m / STEP_M), 2)
+    kappa = rng.normal(0.0, curvature_per_m, steps)
+    kernel = np.hanning(31)
+    kappa = np.convolve(kappa, kernel / kernel.sum() * 4.0, mode="same")
+    kappa += rng.normal(0.0, curvature_per_m * 0.4)  # a steady bend for the whole vein
+    headings = heading_rad + np.cumsum(kappa * STEP_M)
+    deltas = STEP_M * np.stack([np.cos(headings), np.sin(headings)], axis=1)
+    pts = np.vstack([start_m[None, :], start_m[None, :] + np.cumsum(deltas, axis=0)])
+    inside = (np.abs(pts[:, 0]) <= bounds_m[0]) & (np.abs(pts[:, 1]) <= bounds_m[1])
+    leave = np.nonzero(~inside[1:])[0]
+    end = int(leave[0]) + 2 if leave.size else pts.shape[0]
+    return pts[:end]
+
+
+def _radius_profile(rng: np.random.Generator, count: int, r0_m: float, taper_per_m: float) -> FloatArray:
+    """Slowly varying radius along a vein: base radius, slight taper, a gentle ripple; clipped to limits."""
+    s = np.arange(count) * STEP_M
+    wavelength = rng.uniform(0.6e-3, 1.5e-3)
+    ripple = 0.05 * np.sin(2 * math.pi * s / wavelength + rng.uniform(0, 2 * math.pi))
+    r = r0_m * (1.0 - taper_per_m * s) * (1.0 + ripple)
+    return np.clip(r, MIN_RADIUS_M, MAX_RADIUS_M)
+
+
+def _wall(rng: np.random.Generator) -> tuple[float, float]:
+    """Per-vein puncture force (log-uniform 1.5–15 mN, so subtle and strong walls occur) and wall thickness."""
+    force = float(math.exp(rng.uniform(math.log(1.5e-3), math.log(15e-3))))
+    return force, float(rng.uniform(10e-6, 15e-6))
+
+
+def generate_veins(rng: np.random.Generator, half_extent_m: tuple[float, float]) -> tuple[Vein, ...]:
+    """Draw a vein network covering the box |x| <= hx, |y| <= hy: 2–3 main veins plus 2–4 branches."""
+    hx, hy = half_extent_m
+    veins: list[Vein] = []
+    n_main = int(rng.integers(2, 4))
+    base_dir = rng.uniform(0, math.pi)
+    for i in range(n_main):
+        # Main veins cross the view in different directions so that some of them cross.
+        direction = base_dir + i * math.pi / n_main + rng.normal(0, 0.25)
+        through = np.array([rng.uniform(-0.5, 0.5) * hx, rng.uniform(-0.5, 0.5) * hy])
+        back = -np.array([math.cos(direction), math.sin(direction)])
+        # Start where the line through `through` leaves the box backwards, so the vein spans the view.
+        with np.errstate(divide="ignore"):
+            exits = (np.array([hx, hy]) * 1.05 - np.sign(back) * through) / np.abs(back)
+        start = through + back * float(np.min(exits))
+        span = 2.5 * math.hypot(hx, hy)
+        pts = _walk(rng, start, direction, span, 0.9e3, (hx * 1.1, hy * 1.1))
+        if pts.shape[0] < 20:
+            continue
+        radius = _radius_profile(rng, pts.shape[0], rng.uniform(46e-6, 58e-6), rng.uniform(0.0, 40.0))
+        veins.append(Vein(pts, radius, *_wall(rng)))
+    mains = list(veins)
+    for _ in range(int(rng.integers(2, 5))):
+        parent = mains[int(rng.integers(0, len(mains)))]
+        k = int(rng.integers(parent.segment_count // 5, parent.segment_count * 4 // 5))
+        h = parent.heading_at(k)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        angle = math.atan2(h[1], h[0]) + side * rng.uniform(math.radians(30), math.radians(70))
+        pts = _walk(rng, parent.point_at(k), angle, rng.uniform(3e-3, 6e-3), 1.4e3, (hx * 1.1, hy * 1.1))
+        if pts.shape[0] < 20:
+            continue
+        parent_r = float(parent.radius_m[k])
+        r0 = min(rng.uniform(32e-6, 42e-6), parent_r * 0.9)
+        radius = _radius_profile(rng, pts.shape[0], r0, rng.uniform(0.0, 60.0))
+        veins.append(Vein(pts, radius, *_wall(rng)))
+    return tuple(veins)
