@@ -10,6 +10,7 @@ Not the place for tissue contact (sim/tissue.py) or for Zenoh (sim/server.py).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -35,9 +36,14 @@ CONTROL_PERIOD_S = 1.0 / 60.0
 class JointCommand(Protocol):
     """What the robot reads from a command (codec.RobotCommand has these fields)."""
 
-    seq: int
-    deadline_s: float
-    dq: tuple[float, ...] | list[float] | Array
+    @property
+    def seq(self) -> int: ...
+
+    @property
+    def deadline_s(self) -> float: ...
+
+    @property
+    def dq(self) -> Sequence[float]: ...
 
 
 @dataclass

@@ -169,6 +169,7 @@ class SimServer:
         self._stop = threading.Event()
         self.session: zenoh.Session | None = None
         self._closables: list[Any] = []
+        self._last_frame: Frame | None = None
 
     # -- Zenoh callbacks (other threads): hand over to the loop ------------------------------------------
 
@@ -215,6 +216,7 @@ class SimServer:
     def _publish(self, out: StepOutput) -> None:
         if out.frame is not None:
             self._pub_frame.put(out.frame)
+            self._last_frame = out.frame
         self._pub_truth.put(out.truth)
         self._pub_state.put(out.state)
         self._last_state = out.state
@@ -223,10 +225,11 @@ class SimServer:
     def _open(self) -> None:
         self.session = session = open_session(self.config.transport)
         keys = self.keys
-        self._pub_frame = TypedPublisher(session, keys.frame)
-        self._pub_truth = TypedPublisher(session, keys.sim_truth)
+        # All three express and of one priority: one queue, so a state never overtakes its frame or truth.
+        self._pub_frame = TypedPublisher(session, keys.frame, express=True)
+        self._pub_truth = TypedPublisher(session, keys.sim_truth, express=True)
         self._pub_state = TypedPublisher(session, keys.robot_state, express=True)
-        self._subscribers = {
+        self._subscribers: dict[str, TypedSubscriber[Any]] = {
             "robot_command": TypedSubscriber(session, keys.robot_command, RobotCommand, self._on_command),
             "estop": TypedSubscriber(session, keys.estop, EStop, self._on_estop),
         }
@@ -281,7 +284,7 @@ class SimServer:
     def _handle(self, kind: str, item: Any) -> RobotCommand | None:
         """Apply an inbox item that is not a step; return a command for the caller to consider."""
         if kind == "command":
-            return item  # type: ignore[no-any-return]
+            return item
         if kind == "estop":
             with self._lock:
                 self.rig.robot.set_estop(item.engaged)
@@ -292,6 +295,7 @@ class SimServer:
         elif kind == "reset":
             seed, done = item
             with self._lock:
+                self._last_frame = None
                 self.rig = SimRig(seed, self.config.motion, self.config.render)
                 self.clock.reset()
                 out = self.rig.initial(self.clock.now_s())
@@ -305,7 +309,9 @@ class SimServer:
             wait = REPUBLISH_PERIOD_S - (time.monotonic() - self._last_publish_s)
             try:
                 kind, item = self._inbox.get(timeout=max(wait, 0.0))
-            except queue.Empty:
+            except queue.Empty:  # idle: repeat the current frame and state for late joiners (same seqs)
+                if self._last_frame is not None:
+                    self._pub_frame.put(self._last_frame)
                 self._pub_state.put(self._last_state)
                 self._last_publish_s = time.monotonic()
                 continue

@@ -45,8 +45,11 @@ class VeinLike(Protocol):
 class SceneLike(Protocol):
     """The scene fields the physics reads (sim.scene.EyeScene provides them)."""
 
-    eye: EyeGeometry
-    veins: Sequence[Any]
+    @property
+    def eye(self) -> EyeGeometry: ...
+
+    @property
+    def veins(self) -> Sequence[Any]: ...
 
     def surface_height_m(self, x_m: float, y_m: float) -> tuple[float, int | None]: ...
 
@@ -177,6 +180,8 @@ class TissueModel:
         k_vein = self.params.vein_stiffness_n_m
         self.vein_stiffness_n_m = [k_vein * (1.0 + spread * float(rng.uniform(-1.0, 1.0)))
                                    for _ in self._veins]
+        # No vein top is higher than a diameter above the retina (+ margin for the retina's curvature).
+        self._clearance_m = 2.0 * max((float(np.max(v.radii_m)) for v in self._veins), default=0.0) + 20e-6
         self.reset()
 
     def reset(self) -> None:
@@ -261,6 +266,9 @@ class TissueModel:
                           indentation=indentation)
 
     def _from_free(self, nominal: Array, stamp_s: float, events: list[TissueEvent]) -> tuple[Array, float]:
+        if float(nominal[2]) - float(self.eye.retina_height_m(nominal[0], nominal[1])) > self._clearance_m:
+            self._vein = None  # well above any vein: skip the scene query (the common, cheap case)
+            return nominal.copy(), 0.0
         h, vein = self._height(nominal)
         if h >= 0.0:
             self._vein = None

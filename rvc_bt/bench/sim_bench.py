@@ -46,9 +46,11 @@ class SimClient:
     """A lockstep client of the simulator: one `step(dq)` per control step; close() always.
 
     Keeps every truth record and a digest of every frame (for determinism checks), plus the last frame.
+    The simulator repeats its current frame and state while idle; repeats (same seq) are dropped here.
     """
 
-    def __init__(self, connect: Sequence[str], ns: str = "rvc", keep_frames: bool = False) -> None:
+    def __init__(self, connect: Sequence[str], ns: str = "rvc", keep_frames: bool = False,
+                 digest_frames: bool = True) -> None:
         self.keys = Keys(ns)
         self.session: zenoh.Session = open_session(TransportConfig(connect=tuple(connect), ns=ns))
         self._lock = threading.Lock()
@@ -57,6 +59,8 @@ class SimClient:
         self.frames: list[Frame] = []
         self.last_frame: Frame | None = None
         self._keep_frames = keep_frames
+        self._digest_frames = digest_frames
+        self.frame_count = 0
         self.states = TypedSubscriber(self.session, self.keys.robot_state, RobotState)
         self.frame_sub = TypedSubscriber(self.session, self.keys.frame, Frame, self._on_frame)
         self.truth_sub = TypedSubscriber(self.session, self.keys.sim_truth, JsonMessage, self._on_truth)
@@ -65,9 +69,14 @@ class SimClient:
         self.raw_commands = self.commands  # put_raw for garbage tests
 
     def _on_frame(self, frame: Frame) -> None:
-        digest = frame_digest(frame)
         with self._lock:
-            self.frame_digests.append(digest)
+            if self.last_frame is not None and frame.seq == self.last_frame.seq:
+                return  # the simulator repeats its current frame while idle: keep one
+        digest = frame_digest(frame) if self._digest_frames else ""
+        with self._lock:
+            self.frame_count += 1
+            if self._digest_frames:
+                self.frame_digests.append(digest)
             self.last_frame = frame
             if self._keep_frames:
                 self.frames.append(frame)
@@ -153,31 +162,32 @@ def stop_simulator(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> int:
     return int(proc.returncode)
 
 
-def bench_sim(seed: int, duration_s: float) -> dict[str, Any]:
+def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str, Any]:
     """Drive the simulator in lockstep with rendering for `duration_s` simulated seconds.
 
     A scripted client sends a slow descent (then a hold) and waits for each state. Returns
     `realtime_factor` (simulated s per wall s), `frames_per_s` (frames received per wall s), the step and
-    frame counts and the wall time. Starts and stops its own simulator on a free loopback port.
+    frame counts and the wall time. Starts and stops its own simulator on a free loopback port;
+    `render=False` runs it physics-only (`--no-render`) to separate rendering from the rest.
     """
     endpoint = free_loopback_endpoint()
-    proc = start_simulator(["--seed", str(seed), "--listen", endpoint])
+    proc = start_simulator(["--seed", str(seed), "--listen", endpoint, *([] if render else ["--no-render"])])
     client: SimClient | None = None
     try:
-        client = SimClient([endpoint])
+        client = SimClient([endpoint], digest_frames=False)  # hashing 0.9 MB a frame would bench the client
         client.wait_ready()
         steps = max(1, round(duration_s / CONTROL_PERIOD_S))
         descent = [0.0, 0.0, -0.3e-3, 0.0, 0.0]
         hold = [0.0] * 5
-        frames_before = len(client.frame_digests)
+        frames_before = client.frame_count
         start = time.perf_counter()
         for k in range(steps):
             client.step(descent if k < steps // 2 else hold)
         wall = time.perf_counter() - start
-        frames = len(client.frame_digests) - frames_before
+        frames = client.frame_count - frames_before
         sim_s = steps * CONTROL_PERIOD_S
         return {"realtime_factor": sim_s / wall, "frames_per_s": frames / wall, "steps": steps,
-                "frames": frames, "sim_s": sim_s, "wall_s": wall, "seed": seed}
+                "frames": frames, "sim_s": sim_s, "wall_s": wall, "seed": seed, "render": render}
     finally:
         if client is not None:
             client.close()
@@ -188,4 +198,5 @@ if __name__ == "__main__":
     import json
 
     print(json.dumps(bench_sim(int(sys.argv[1]) if len(sys.argv) > 1 else 0,
-                               float(sys.argv[2]) if len(sys.argv) > 2 else 5.0), indent=2))
+                               float(sys.argv[2]) if len(sys.argv) > 2 else 5.0,
+                               render="--no-render" not in sys.argv), indent=2))
