@@ -50,26 +50,32 @@ def spawn_python(code_or_args: str | Sequence[str], *, env: dict[str, str] | Non
 
 
 def stop_process(proc: subprocess.Popen[str], timeout_s: float = 5.0) -> tuple[str, str]:
-    """Terminate (then kill) a child started here and return its (stdout, stderr)."""
+    """Terminate (then kill) a child started here and return its (stdout, stderr); safe to call twice."""
+    cached: tuple[str, str] | None = getattr(proc, "_stopped_logs", None)
+    if cached is not None:
+        return cached
     if proc.poll() is None:
         proc.terminate()
         try:
-            return proc.communicate(timeout=timeout_s)
+            out, err = proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             proc.kill()
-    return proc.communicate(timeout=timeout_s)
+            out, err = proc.communicate(timeout=timeout_s)
+    else:
+        out, err = proc.communicate(timeout=timeout_s)
+    proc._stopped_logs = (out or "", err or "")  # type: ignore[attr-defined]
+    return proc._stopped_logs  # type: ignore[attr-defined]
 
 
 @contextlib.contextmanager
 def child_python(code_or_args: str | Sequence[str], *, env: dict[str, str] | None = None,
                  module: bool = False) -> Iterator[subprocess.Popen[str]]:
-    """Context manager around `spawn_python` that always stops the child; output lands in `.logs`."""
+    """Context manager around `spawn_python` that always stops the child (`stop_process` gives its output)."""
     proc = spawn_python(code_or_args, env=env, module=module)
     try:
         yield proc
     finally:
-        out, err = stop_process(proc)
-        proc.logs = (out, err)  # type: ignore[attr-defined]
+        stop_process(proc)
 
 
 def wait_until(condition: Callable[[], bool], timeout_s: float, period_s: float = 0.01) -> bool:

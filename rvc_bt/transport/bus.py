@@ -188,6 +188,20 @@ class TypedPublisher:
             raise DeviceError(f"publisher on {self.key!r}: put failed: {exc}") from exc
         self.published += 1
 
+    def has_subscribers(self) -> bool:
+        """Whether any subscriber matching this key is known to Zenoh right now."""
+        status = self._pub.matching_status
+        return bool(getattr(status, "matching", status))
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """Block until a matching subscriber exists or `timeout_s` passes; returns whether one does."""
+        deadline = time.monotonic() + timeout_s
+        while not self.has_subscribers():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def put_raw(self, payload: bytes) -> None:
         """Publish bytes as they are (tests and replayers of recorded payloads)."""
         try:
