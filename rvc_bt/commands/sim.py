@@ -45,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def sim_argv(args: argparse.Namespace) -> list[str]:
     """The `python -m sim` arguments equivalent to parsed `rvc-bt sim` flags."""
     argv = ["--seed", str(args.seed), "--ns", args.ns]
+    for flag, name in (("--log-format", "log_format"), ("--log-level", "log_level")):
+        if getattr(args, name, None):  # rvc-bt's global flags travel to the child
+            argv += [flag, getattr(args, name)]
     if args.realtime:
         argv.append("--realtime")
     if args.motion:
