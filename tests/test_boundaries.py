@@ -10,8 +10,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "rvc_bt"
-# Evaluation code may read ground truth; the `sim` command starts the simulator in-process.
-ALLOWED = ("rvc_bt/bench/", "rvc_bt/evaluation/", "rvc_bt/commands/sim.py")
+# Evaluation and offline data generation may read ground truth; the `sim` command launches the simulator.
+ALLOWED = ("rvc_bt/bench/", "rvc_bt/evaluation/", "rvc_bt/datasets/", "rvc_bt/commands/sim.py")
 # The key table itself names the truth key.
 TRUTH_KEY_DEFINITION = ("rvc_bt/transport/keys.py",)
 
