@@ -25,7 +25,7 @@ from sim.scene import EyeScene
 MARGIN_PX = 48
 LUMEN_HIDDEN_M = 45e-6
 INDENT_FULL_DEPTH_M = 80e-6
-SHAFT_SHADOW_PIECES = 2
+SHAFT_SHADOW_PIECES = 1  # the retina's curvature bends the shaft's shadow by < 2 px: one piece will do
 SHADOW_BASE_SIGMA_PX = 0.6
 _BLOOD_BGR = np.array([30.0, 30.0, 110.0], np.float32)
 _METAL_BGR = np.array([0.97, 0.98, 1.0], np.float32)
@@ -165,9 +165,9 @@ class MicroscopeRenderer:
                 hidden = np.clip((LUMEN_HIDDEN_M - ras.aux) / 10e-6, 0.0, 1.0)  # soft 10 µm transition
                 colour = colour + hidden[..., None] * (_BLOOD_BGR - colour) * 0.85
                 alpha = alpha * (1.0 - 0.7 * hidden)
-            layer = np.empty(alpha.shape + (4,), np.float32)
+            layer = np.empty((*alpha.shape, 4), np.float32)
             layer[..., :3] = colour * alpha[..., None]
-            layer[..., 3] = alpha
+            layer[..., 3] = alpha * 255.0  # every channel in grey levels, for uint8 compositing
             return layer
 
         for layer, x0, y0 in render_bands(pieces, law, shade, self._clip_lo, self._clip_hi):
@@ -199,8 +199,8 @@ class MicroscopeRenderer:
         law = BlurLaw(SHADOW_BASE_SIGMA_PX, look.shadow_sigma_px_per_mm * 1e3, 0.0, 0.0, cam.max_defocus_sigma_px)
 
         def shade(ras: TubeRaster) -> NDArray[np.float32]:
-            # aux carries the shadow strength, interpolated along each piece.
-            return (ras.coverage * ras.aux)[..., None].astype(np.float32)
+            # aux carries the shadow strength, interpolated along each piece; in grey levels like the needle.
+            return (ras.coverage * ras.aux * np.float32(255.0))[..., None].astype(np.float32)
 
         for layer, x0, y0 in render_bands(pieces, law, shade, self._clip_lo, self._clip_hi):
             self._composite(frame, layer, x0, y0, over=False)
@@ -246,9 +246,10 @@ class MicroscopeRenderer:
         sub = layer[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
         roi = frame[fy0:fy1, fx0:fx1]
         # Saturating uint8 arithmetic (OpenCV SIMD): error below one grey level, several times faster.
-        keep = cv2.convertScaleAbs(np.ascontiguousarray(sub[..., -1]), alpha=-255.0, beta=255.0)
-        keep3 = cv2.merge([keep, keep, keep])
-        out = cv2.multiply(roi, keep3, scale=1.0 / 255.0)
+        sub_u8 = cv2.convertScaleAbs(sub)
+        channels = cv2.split(sub_u8) if over else [sub_u8]
+        keep = cv2.bitwise_not(channels[-1])
+        out = cv2.multiply(roi, cv2.merge([keep, keep, keep]), scale=1.0 / 255.0)
         if over:
-            out = cv2.add(out, cv2.convertScaleAbs(np.ascontiguousarray(sub[..., :3])))
+            out = cv2.add(out, cv2.merge(channels[:3]))
         frame[fy0:fy1, fx0:fx1] = out

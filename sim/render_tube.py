@@ -168,6 +168,7 @@ def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_p
     q = np.full((h, w), max(max(pc.q0, pc.q1) for pc in pieces), np.float32)
     aux = np.zeros((h, w), np.float32)
     tone = np.zeros((h, w), np.float32)
+    first = True
     for pc in pieces:
         bx0, by0, bx1, by1 = pieces_bbox([pc], reach_px + 1.0)
         cx0, cy0 = max(int(math.floor(bx0)) - x0, 0), max(int(math.floor(by0)) - y0, 0)
@@ -198,6 +199,14 @@ def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_p
             end_cov = np.minimum(end_cov, np.clip(np.float32(length) - along + 0.5, 0.0, 1.0))
         cov = np.clip(r - dist + 0.5, 0.0, 1.0) * end_cov
         sd = dist - r
+        if first:  # nothing drawn yet: no nearest-piece contest
+            first = False
+            best_sd[sl], coverage[sl] = sd, cov
+            lateral[sl] = np.clip(lat / np.maximum(r, 0.5), -1.0, 1.0)
+            q[sl] = np.float32(pc.q0) + t * np.float32(pc.q1 - pc.q0)
+            aux[sl] = np.float32(pc.aux0) + t * np.float32(pc.aux1 - pc.aux0)
+            tone[sl] = np.float32(pc.tone)
+            continue
         win = sd < best_sd[sl]
         best_sd[sl] = np.where(win, sd, best_sd[sl])
         lateral[sl] = np.where(win, np.clip(lat / np.maximum(r, 0.5), -1.0, 1.0), lateral[sl])
@@ -304,8 +313,8 @@ def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
     return out
 
 
-def _crop_visible(layer: F32, pad: int, threshold: float = 1.0 / 512.0) -> tuple[F32, int, int] | None:
-    """Crop a layer to where its last channel (alpha or strength) exceeds `threshold`; (crop, row0, col0)."""
+def _crop_visible(layer: F32, pad: int, threshold: float = 0.5) -> tuple[F32, int, int] | None:
+    """Crop a layer to where its last channel (alpha in grey levels) exceeds `threshold`; (crop, row0, col0)."""
     mask = (layer[..., -1] > threshold).astype(np.uint8)
     c0, r0, cw, rh = cv2.boundingRect(mask)
     if cw == 0 or rh == 0:
