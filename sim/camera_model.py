@@ -53,7 +53,7 @@ class CameraModel:
         if pts.shape[-1] not in (2, 3):
             raise UsageError(f"CameraModel.project: points must end in 2 or 3 coordinates, got {pts.shape}")
         cx, cy = self.centre_px
-        uv = np.empty(pts.shape[:-1] + (2,), dtype=np.float64)
+        uv = np.empty((*pts.shape[:-1], 2), dtype=np.float64)
         uv[..., 0] = cx + pts[..., 0] * self.px_per_m
         uv[..., 1] = cy - pts[..., 1] * self.px_per_m
         return uv
@@ -64,7 +64,7 @@ class CameraModel:
         if uv.shape[-1] != 2:
             raise UsageError(f"CameraModel.unproject: pixels must end in 2 coordinates, got {uv.shape}")
         cx, cy = self.centre_px
-        out = np.empty(uv.shape[:-1] + (3,), dtype=np.float64)
+        out = np.empty((*uv.shape[:-1], 3), dtype=np.float64)
         out[..., 0] = (uv[..., 0] - cx) / self.px_per_m
         out[..., 1] = (cy - uv[..., 1]) / self.px_per_m
         out[..., 2] = z_m

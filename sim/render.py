@@ -218,8 +218,8 @@ class MicroscopeRenderer:
         _, r_m, _ = self.scene.veins[index].closest(np.array([x_m, y_m]))
         radius_px = (1.3 * r_m + 0.8 * depth_m) * cam.px_per_m
         u, v = cam.project(np.array([x_m + offset[0], y_m + offset[1]]))
-        half = int(math.ceil(2.2 * radius_px)) + 2
-        x0, y0 = int(round(u)) - half, int(round(v)) - half
+        half = math.ceil(2.2 * radius_px) + 2
+        x0, y0 = round(u) - half, round(v) - half
         size = 2 * half + 1
         gy, gx = np.mgrid[y0:y0 + size, x0:x0 + size].astype(np.float32)
         rho = np.sqrt((gx - u) ** 2 + (gy - v) ** 2) / np.float32(radius_px)

@@ -22,7 +22,7 @@ SEGMENT_CHUNK = 16
 
 def _value_noise(rng: np.random.Generator, shape: tuple[int, int], cell_px: float) -> F32:
     """Smooth random field with features about `cell_px` wide, zero mean and unit-ish variance."""
-    gh, gw = int(math.ceil(shape[0] / cell_px)) + 3, int(math.ceil(shape[1] / cell_px)) + 3
+    gh, gw = math.ceil(shape[0] / cell_px) + 3, math.ceil(shape[1] / cell_px) + 3
     grid = rng.standard_normal((gh, gw)).astype(np.float32)
     big = cv2.resize(grid, (int(gw * cell_px), int(gh * cell_px)), interpolation=cv2.INTER_CUBIC)
     oy, ox = int(cell_px), int(cell_px)
@@ -37,7 +37,7 @@ def fundus_texture(rng: np.random.Generator, shape: tuple[int, int]) -> tuple[F3
     fine /= float(fine.std()) + 1e-6
     ridge = np.abs(_value_noise(rng, shape, 45.0)) + 0.6 * np.abs(_value_noise(rng, shape, 22.0))
     mottle = 1.0 - np.clip(ridge / float(np.percentile(ridge, 90)), 0.0, 1.0)  # 1 in the dark interstices
-    mottle = cv2.GaussianBlur(mottle, (0, 0), 2.0)
+    mottle = np.asarray(cv2.GaussianBlur(mottle, (0, 0), 2.0), np.float32)
     return fine, (mottle - float(mottle.mean())).astype(np.float32)
 
 
@@ -125,7 +125,7 @@ def build_background(scene: EyeScene, margin_px: int) -> NDArray[np.uint8]:
     vein_bgr = np.asarray(look.vein_bgr, np.float32)
     for vein in scene.veins:
         draw_vein(canvas, vein, to_px, cam.px_per_m, vein_bgr, look.vein_opacity, look.reflex_strength)
-    canvas = cv2.GaussianBlur(canvas, (0, 0), look.global_blur_sigma_px)
+    canvas = np.asarray(cv2.GaussianBlur(canvas, (0, 0), look.global_blur_sigma_px), np.float32)
     return np.clip(canvas + 0.5, 0, 255).astype(np.uint8)
 
 

@@ -171,8 +171,8 @@ def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_p
     first = True
     for pc in pieces:
         bx0, by0, bx1, by1 = pieces_bbox([pc], reach_px + 1.0)
-        cx0, cy0 = max(int(math.floor(bx0)) - x0, 0), max(int(math.floor(by0)) - y0, 0)
-        cx1, cy1 = min(int(math.ceil(bx1)) - x0 + 1, w), min(int(math.ceil(by1)) - y0 + 1, h)
+        cx0, cy0 = max(math.floor(bx0) - x0, 0), max(math.floor(by0) - y0, 0)
+        cx1, cy1 = min(math.ceil(bx1) - x0 + 1, w), min(math.ceil(by1) - y0 + 1, h)
         if cx1 <= cx0 or cy1 <= cy0:
             continue
         sl = (slice(cy0, cy1), slice(cx0, cx1))
@@ -223,7 +223,7 @@ def _blur_uniform(layer: F32, sigma_px: float) -> F32:
         return layer
     if sigma_px <= 2.0:
         return np.asarray(cv2.GaussianBlur(layer, (0, 0), sigma_px), np.float32).reshape(layer.shape)
-    f = min(2 ** int(math.floor(math.log2(sigma_px / 1.5))), 8)
+    f = min(2 ** math.floor(math.log2(sigma_px / 1.5)), 8)
     h, w = layer.shape[:2]
     if h % f or w % f:  # pad to a multiple of f so down- and up-sampling stay aligned
         padded = np.zeros((-(-h // f) * f, -(-w // f) * f, *layer.shape[2:]), np.float32)
@@ -245,7 +245,7 @@ def _level_coordinate(sigma_px: F32) -> F32:
 def blur_variable(layer: F32, sigma_px: F32) -> F32:
     """Blur a (h, w, c) layer so each pixel sees about its own sigma."""
     level = np.clip(_level_coordinate(sigma_px), 0.0, len(STACK_SIGMAS_PX) - 1.0)
-    lo, hi = int(math.floor(float(level.min()))), int(math.ceil(float(level.max())))
+    lo, hi = math.floor(float(level.min())), math.ceil(float(level.max()))
     out = np.zeros_like(layer)
     for k in range(lo, hi + 1):
         weight = np.clip(1.0 - np.abs(level - np.float32(k)), 0.0, 1.0)
@@ -287,9 +287,9 @@ def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
                   for pc in band]
         sigma_max = min(float(law.sigma(np.array([q for pc in band for q in (pc.q0, pc.q1)])).max()), hi)
         x_lo, y_lo, x_hi, y_hi = pieces_bbox(scaled, 3.0 * sigma_max / f + 2.0)
-        x0, y0 = int(math.floor(x_lo)), int(math.floor(y_lo))
-        w = -(-(int(math.ceil(x_hi)) - x0 + 1) // ROI_ALIGN) * ROI_ALIGN
-        h = -(-(int(math.ceil(y_hi)) - y0 + 1) // ROI_ALIGN) * ROI_ALIGN
+        x0, y0 = math.floor(x_lo), math.floor(y_lo)
+        w = -(-(math.ceil(x_hi) - x0 + 1) // ROI_ALIGN) * ROI_ALIGN
+        h = -(-(math.ceil(y_hi) - y0 + 1) // ROI_ALIGN) * ROI_ALIGN
         ras = rasterize(scaled, x0, y0, w, h, reach_px=3.0 * sigma_max / f + 2.0)
         sigma = law.sigma(ras.q)
         weight = _sharp_weight(sigma) if factor == 1 else 1.0 - _sharp_weight(sigma)

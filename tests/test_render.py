@@ -164,10 +164,10 @@ def test_shadow_offset_grows_with_height(renderer: MicroscopeRenderer, scene: Ey
 def test_shadow_meets_the_tip_when_touching(renderer: MicroscopeRenderer, scene: EyeScene) -> None:
     tip = tip_above_retina(scene, 0.6e-3, 0.0, 0.0)
     diff = needle_only(renderer, needle_at(tip))
-    u, v = (int(round(c)) for c in scene.camera.project(tip))
+    u, v = (round(c) for c in scene.camera.project(tip))
     light = np.asarray(scene.appearance.light_offset_per_height)
     step = np.array([light[0], -light[1]]) / np.linalg.norm(light)  # image direction the shadow falls
-    pu, pv = int(round(u - 6 + 4 * step[0])), int(round(v + 4 * step[1]))
+    pu, pv = round(u - 6 + 4 * step[0]), round(v + 4 * step[1])
     assert diff[pv - 1:pv + 2, pu - 1:pu + 2].sum() < -30  # darker right next to the tip, on the light side
 
 

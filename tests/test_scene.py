@@ -68,7 +68,7 @@ def test_vein_diameters_lie_in_60_to_120_um(seed: int) -> None:
     scene = make_scene(seed)
     assert len(scene.veins) >= 2
     for vein in scene.veins:
-        assert 60e-6 <= 2 * vein.radius_m.min() and 2 * vein.radius_m.max() <= 120e-6
+        assert 2 * vein.radius_m.min() >= 60e-6 and 2 * vein.radius_m.max() <= 120e-6
         spacing = np.linalg.norm(np.diff(vein.centreline_m, axis=0), axis=1)
         assert np.all((spacing > 20e-6) & (spacing < 50e-6))
         assert 1.5e-3 <= vein.puncture_force_n <= 15e-3
