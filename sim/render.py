@@ -170,8 +170,9 @@ class MicroscopeRenderer:
             layer[..., 3] = alpha * 255.0  # every channel in grey levels, for uint8 compositing
             return layer
 
-        for layer, x0, y0 in render_bands(pieces, law, shade, self._clip_lo, self._clip_hi):
-            self._composite(frame, layer, x0, y0, over=True)
+        rendered = render_bands(pieces, law, shade, self._clip_lo, self._clip_hi)
+        if rendered is not None:
+            self._composite(frame, *rendered, over=True)
 
     def _draw_shadow(self, frame: NDArray[np.uint8], needle: NeedleRenderState,
                      offset: NDArray[np.float64]) -> None:
@@ -202,8 +203,9 @@ class MicroscopeRenderer:
             # aux carries the shadow strength, interpolated along each piece; in grey levels like the needle.
             return (ras.coverage * ras.aux * np.float32(255.0))[..., None].astype(np.float32)
 
-        for layer, x0, y0 in render_bands(pieces, law, shade, self._clip_lo, self._clip_hi):
-            self._composite(frame, layer, x0, y0, over=False)
+        rendered = render_bands(pieces, law, shade, self._clip_lo, self._clip_hi)
+        if rendered is not None:
+            self._composite(frame, *rendered, over=False)
 
     def _draw_indentation(self, frame: NDArray[np.uint8], needle: NeedleRenderState,
                           offset: NDArray[np.float64]) -> None:

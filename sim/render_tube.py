@@ -268,12 +268,29 @@ def _sharp_weight(sigma_px: F32) -> F32:
 
 
 def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
-                 view_lo: tuple[float, float], view_hi: tuple[float, float]) -> list[tuple[F32, int, int]]:
-    """Render the tube as full-resolution layers (layer, x0, y0), sharp parts at full and blurry at 1/4 res.
+                 view_lo: tuple[float, float], view_hi: tuple[float, float]) -> tuple[F32, int, int] | None:
+    """Render the tube as one full-resolution layer (layer, x0, y0): sharp parts at full, blurry at 1/4 res.
 
     The shader turns a raster into a premultiplied (h, w, c) layer; its output is blurred per pixel by
-    `law` and cross-faded between bands so the sum of the returned layers is the whole tube.
+    `law` and cross-faded between bands, whose layers are summed (exact for a cross-fade) before anyone
+    composites them. None when nothing of the tube is visible.
     """
+    layers = _band_layers(pieces, law, shader, view_lo, view_hi)
+    if len(layers) <= 1:
+        return layers[0] if layers else None
+    x0 = min(x for _, x, _ in layers)
+    y0 = min(y for _, _, y in layers)
+    x1 = max(x + layer.shape[1] for layer, x, _ in layers)
+    y1 = max(y + layer.shape[0] for layer, _, y in layers)
+    total = np.zeros((y1 - y0, x1 - x0, layers[0][0].shape[2]), np.float32)
+    for layer, x, y in layers:
+        total[y - y0:y - y0 + layer.shape[0], x - x0:x - x0 + layer.shape[1]] += layer
+    return total, x0, y0
+
+
+def _band_layers(pieces: list[TubePiece], law: BlurLaw, shader: Shader, view_lo: tuple[float, float],
+                 view_hi: tuple[float, float]) -> list[tuple[F32, int, int]]:
+    """The per-band full-resolution layers of `render_bands`, not yet summed."""
     out: list[tuple[F32, int, int]] = []
     for factor, lo, hi in BANDS:
         band = [b for pc in pieces if (b := band_piece(pc, law, lo, hi)) is not None]
