@@ -54,6 +54,7 @@ class SimClient:
         self.keys = Keys(ns)
         self.session: zenoh.Session = open_session(TransportConfig(connect=tuple(connect), ns=ns))
         self._lock = threading.Lock()
+        self._truth_arrived = threading.Condition(self._lock)
         self.truths: list[dict[str, Any]] = []
         self.frame_digests: list[str] = []
         self.frames: list[Frame] = []
@@ -83,8 +84,15 @@ class SimClient:
 
     def _on_truth(self, truth: JsonMessage) -> None:
         if truth.kind == "truth":
-            with self._lock:
+            with self._truth_arrived:
                 self.truths.append(truth.data)
+                self._truth_arrived.notify_all()
+
+    def wait_truth(self, step: int, timeout_s: float) -> bool:
+        """Block until the truth record of `step` (or a later one) has arrived; False on timeout."""
+        with self._truth_arrived:
+            return self._truth_arrived.wait_for(
+                lambda: bool(self.truths) and int(self.truths[-1].get("step", -1)) >= step, timeout_s)
 
     def wait_ready(self, timeout_s: float = 20.0) -> RobotState:
         """Block until the simulator's state arrives (it re-publishes every 0.2 s while waiting)."""
@@ -117,6 +125,9 @@ class SimClient:
         if nxt is None:
             raise DeviceError(f"simulator: no robot_state seq {target} within {timeout_s} s after command "
                               f"seq {state.seq}")
+        # Truth travels on its own key; ordering across keys is not guaranteed, so wait for this step's.
+        if not self.wait_truth(target, timeout_s):
+            raise DeviceError(f"simulator: no truth record for step {target} within {timeout_s} s")
         return nxt
 
     def estop(self, engaged: bool) -> None:
