@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from sim.scene import FundusAppearance
 
-BANK_SIZE = 8
+BANK_SIZE = 4  # x 32 x 32 shifts: 4096 distinct noise frames
 SHIFT_RANGE_PX = 32
 FRAME_RATE_HZ = 30.0
 

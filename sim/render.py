@@ -22,7 +22,7 @@ from sim.render_fundus import build_background, build_illumination
 from sim.render_tube import BlurLaw, TubePiece, TubeRaster, clip_segment, render_bands
 from sim.scene import EyeScene
 
-MARGIN_PX = 48
+MARGIN_PX = 64  # eye shifts up to this many pixels (~0.47 mm) are a cheap crop; beyond, a warp
 LUMEN_HIDDEN_M = 45e-6
 INDENT_FULL_DEPTH_M = 80e-6
 SHAFT_SHADOW_PIECES = 1  # the retina's curvature bends the shaft's shadow by < 2 px: one piece will do
@@ -43,6 +43,17 @@ class NeedleRenderState:
     tip_in_lumen: bool = False
     # (vein index, x_m, y_m, depth_m): vein pressed down at (x, y) in the eye frame (as EyeScene queries).
     indentation: tuple[int, float, float, float] | None = None
+
+
+def _check_needle(needle: NeedleRenderState) -> None:
+    """Raise UsageError unless the needle's points are finite 3-vectors and its radii positive."""
+    for name in ("holder_m", "elbow_m", "tip_m"):
+        p = np.asarray(getattr(needle, name), dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise UsageError(f"NeedleRenderState.{name}: expected 3 finite numbers (m), got {p.tolist()!r}")
+    if not (needle.shaft_radius_m > 0.0 and needle.tip_radius_m > 0.0):
+        raise UsageError(f"NeedleRenderState: radii must be positive, got shaft {needle.shaft_radius_m} m, "
+                         f"tip {needle.tip_radius_m} m")
 
 
 class MicroscopeRenderer:
@@ -72,11 +83,12 @@ class MicroscopeRenderer:
         sx, sy = MARGIN_PX - dx_px, MARGIN_PX - dy_px
         ix, iy = math.floor(sx), math.floor(sy)
         fx, fy = sx - ix, sy - iy
-        limit_x, limit_y = 2 * MARGIN_PX - 1, 2 * MARGIN_PX - 1
-        if not (0 <= ix <= limit_x and 0 <= iy <= limit_y):
-            raise UsageError(f"render: retina offset ({retina_offset_m}) m moves the eye more than "
-                             f"{MARGIN_PX - 1} px; expected |offset| < {(MARGIN_PX - 1) / cam.px_per_m:.6f} m")
         bg = self._background
+        if not (0 <= ix <= 2 * MARGIN_PX - 1 and 0 <= iy <= 2 * MARGIN_PX - 1):
+            # A large excursion: warp with mirrored borders (slower, still deterministic).
+            m = np.array([[1.0, 0.0, sx], [0.0, 1.0, sy]])
+            return np.asarray(cv2.warpAffine(bg, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                             borderMode=cv2.BORDER_REFLECT), np.uint8)
         top = cv2.addWeighted(bg[iy:iy + h, ix:ix + w], 1.0 - fx, bg[iy:iy + h, ix + 1:ix + 1 + w], fx, 0.0)
         bottom = cv2.addWeighted(bg[iy + 1:iy + 1 + h, ix:ix + w], 1.0 - fx,
                                  bg[iy + 1:iy + 1 + h, ix + 1:ix + 1 + w], fx, 0.0)
@@ -86,6 +98,7 @@ class MicroscopeRenderer:
                retina_offset_m: NDArray[np.float64] | None = None) -> NDArray[np.uint8]:
         """Render one (H, W, 3) uint8 BGR frame of the needle over the (offset) retina."""
         offset = self._check_offset(retina_offset_m)
+        _check_needle(needle)
         frame = self.background(offset)
         if needle.indentation is not None:
             self._draw_indentation(frame, needle, offset)

@@ -17,7 +17,7 @@ from sim.scene import EyeScene
 from sim.veins import Vein
 
 F32 = NDArray[np.float32]
-SEGMENT_CHUNK = 16
+SEGMENT_CHUNK = 8
 
 
 def _value_noise(rng: np.random.Generator, shape: tuple[int, int], cell_px: float) -> F32:
@@ -65,9 +65,10 @@ def vein_distance_field(vein: Vein, to_px: NDArray[np.float64], px_per_m: float,
         by1 = int(min(math.ceil(a[:, 1].max() + reach) + 1, y1))
         if bx1 <= bx0 or by1 <= by0:
             continue
-        gy, gx = np.mgrid[by0:by1, bx0:bx1].astype(np.float64)
+        gy, gx = np.mgrid[by0:by1, bx0:bx1].astype(np.float32)
         p = np.stack([gx, gy], axis=-1)[:, :, None, :]  # (h, w, 1, 2)
-        start, seg = a[:-1][None, None], (a[1:] - a[:-1])[None, None]
+        start = a[:-1][None, None].astype(np.float32)
+        seg = (a[1:] - a[:-1])[None, None].astype(np.float32)
         t = np.clip(np.sum((p - start) * seg, -1) / np.maximum(np.sum(seg * seg, -1), 1e-12), 0.0, 1.0)
         d2 = np.sum((p - start - t[..., None] * seg) ** 2, -1)
         k = np.argmin(d2, axis=-1)

@@ -243,11 +243,35 @@ def test_sub_pixel_offset_interpolates_between_pixels(renderer: MicroscopeRender
     np.testing.assert_allclose(b[:, 2:-2], 0.5 * (a[:, 2:-2] + c[:, 2:-2]), atol=1.01)
 
 
-def test_bad_offsets_are_rejected(renderer: MicroscopeRenderer) -> None:
+def test_large_offsets_still_shift_the_eye(renderer: MicroscopeRenderer, scene: EyeScene) -> None:
+    shift_px = 90  # beyond the precomputed margin: the slower warp path
+    still = renderer.background()
+    moved = renderer.background(np.array([0.0, -shift_px / scene.camera.px_per_m, 0.0]))  # eye moves down
+    assert np.array_equal(moved[shift_px:], still[:-shift_px])
+
+
+def test_bad_inputs_are_rejected(renderer: MicroscopeRenderer) -> None:
     with pytest.raises(UsageError, match="retina_offset_m"):
         renderer.render(needle_at(TIP), 0, np.array([np.nan, 0.0, 0.0]))
-    with pytest.raises(UsageError, match="moves the eye"):
-        renderer.render(needle_at(TIP), 0, np.array([1e-3, 0.0, 0.0]))
+    with pytest.raises(UsageError, match="tip_m"):
+        renderer.render(NeedleRenderState(HOLDER, ELBOW, np.array([0.0, np.inf, 0.0])), 0)
+    with pytest.raises(UsageError, match="indentation vein index"):
+        renderer.render(needle_at(TIP, indentation=(99, 0.0, 0.0, 1e-5)), 0)
+
+
+def test_needle_out_of_view_leaves_the_retina_alone(renderer: MicroscopeRenderer) -> None:
+    a = renderer.render(needle_at(TIP + FAR), 2)
+    b = renderer.render(needle_at(TIP - FAR), 2)
+    assert np.array_equal(a, b)
+
+
+def test_needle_pointing_straight_down_draws_a_spot(renderer: MicroscopeRenderer, scene: EyeScene) -> None:
+    tip = tip_above_retina(scene, 0.2e-3, 0.2e-3, 30e-6)
+    up = np.array([0.0, 0.0, 1e-3])
+    state = NeedleRenderState(tip + 5 * up, tip + up, tip)  # degenerate projection
+    diff = needle_only(renderer, state)
+    u, v = (round(float(c)) for c in scene.camera.project(tip))
+    assert diff[v - 2:v + 3, u - 2:u + 3, 0].mean() > 20
 
 
 def test_render_is_fast(renderer: MicroscopeRenderer) -> None:
