@@ -23,6 +23,7 @@ from sim.render_tube import BlurLaw, TubePiece, TubeRaster, clip_segment, render
 from sim.scene import EyeScene
 
 MARGIN_PX = 64  # eye shifts up to this many pixels (~0.47 mm) are a cheap crop; beyond, a warp
+SUBPIXEL_PHASES = 4  # eye shifts are rounded to 1/4 px
 LUMEN_HIDDEN_M = 45e-6
 INDENT_FULL_DEPTH_M = 80e-6
 SHAFT_SHADOW_PIECES = 1  # the retina's curvature bends the shaft's shadow by < 2 px: one piece will do
@@ -67,6 +68,7 @@ class MicroscopeRenderer:
         look = scene.appearance
         self._noise = NoiseBank.build(self.camera.height_px, self.camera.width_px, look.noise_sigma,
                                       mix_hash(scene.seed, look.texture_seed, 7))
+        self._phases: dict[tuple[int, int], NDArray[np.uint8]] = {(0, 0): self._background}
         self._clip_lo = (-MARGIN_PX, -MARGIN_PX)
         self._clip_hi = (self.camera.width_px + MARGIN_PX, self.camera.height_px + MARGIN_PX)
 
@@ -79,20 +81,32 @@ class MicroscopeRenderer:
         dx_px, dy_px = self._offset_px(retina_offset_m)
         if dx_px == 0.0 and dy_px == 0.0:
             return self._background[MARGIN_PX:MARGIN_PX + h, MARGIN_PX:MARGIN_PX + w].copy()
-        # Content moves by +d: output pixel p shows canvas pixel p - d + margin, bilinear between 4 crops.
+        # Content moves by +d: output pixel p shows canvas pixel p - d + margin. The fraction is rounded to
+        # 1/SUBPIXEL_PHASES px (error <= 1 µm) so each frame is a crop of a cached, pre-shifted canvas.
         sx, sy = MARGIN_PX - dx_px, MARGIN_PX - dy_px
-        ix, iy = math.floor(sx), math.floor(sy)
-        fx, fy = sx - ix, sy - iy
-        bg = self._background
+        qx, qy = round(sx * SUBPIXEL_PHASES), round(sy * SUBPIXEL_PHASES)
+        ix, iy = qx // SUBPIXEL_PHASES, qy // SUBPIXEL_PHASES
         if not (0 <= ix <= 2 * MARGIN_PX - 1 and 0 <= iy <= 2 * MARGIN_PX - 1):
             # A large excursion: warp with mirrored borders (slower, still deterministic).
             m = np.array([[1.0, 0.0, sx], [0.0, 1.0, sy]])
-            return np.asarray(cv2.warpAffine(bg, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            return np.asarray(cv2.warpAffine(self._background, m, (w, h),
+                                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                              borderMode=cv2.BORDER_REFLECT), np.uint8)
-        top = cv2.addWeighted(bg[iy:iy + h, ix:ix + w], 1.0 - fx, bg[iy:iy + h, ix + 1:ix + 1 + w], fx, 0.0)
-        bottom = cv2.addWeighted(bg[iy + 1:iy + 1 + h, ix:ix + w], 1.0 - fx,
-                                 bg[iy + 1:iy + 1 + h, ix + 1:ix + 1 + w], fx, 0.0)
-        return np.asarray(cv2.addWeighted(top, 1.0 - fy, bottom, fy, 0.0), np.uint8)
+        canvas = self._phase_canvas(qx % SUBPIXEL_PHASES, qy % SUBPIXEL_PHASES)
+        return canvas[iy:iy + h, ix:ix + w].copy()
+
+    def _phase_canvas(self, phase_x: int, phase_y: int) -> NDArray[np.uint8]:
+        """The background canvas resampled at a sub-pixel phase (built on first use, then cached)."""
+        key = (phase_x, phase_y)
+        canvas = self._phases.get(key)
+        if canvas is None:
+            m = np.array([[1.0, 0.0, phase_x / SUBPIXEL_PHASES], [0.0, 1.0, phase_y / SUBPIXEL_PHASES]])
+            size = (self._background.shape[1], self._background.shape[0])
+            canvas = np.asarray(cv2.warpAffine(self._background, m, size,
+                                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                               borderMode=cv2.BORDER_REPLICATE), np.uint8)
+            self._phases[key] = canvas
+        return canvas
 
     def render(self, needle: NeedleRenderState, frame_index: int,
                retina_offset_m: NDArray[np.float64] | None = None) -> NDArray[np.uint8]:
@@ -249,7 +263,7 @@ class MicroscopeRenderer:
         roi = roi * darken[sl][..., None] + ring[sl][..., None] * (255.0 - roi) * 0.6
         frame[fy0:fy1, fx0:fx1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
 
-    def _composite(self, frame: NDArray[np.uint8], layer: NDArray[np.float32], x0: int, y0: int,
+    def _composite(self, frame: NDArray[np.uint8], layer: NDArray[np.uint8], x0: int, y0: int,
                    over: bool) -> None:
         """Blend a layer into the frame: `over` premultiplies BGRA over it, else darkens by a 1-channel layer."""
         cam = self.camera
@@ -261,10 +275,9 @@ class MicroscopeRenderer:
         sub = layer[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
         roi = frame[fy0:fy1, fx0:fx1]
         # Saturating uint8 arithmetic (OpenCV SIMD): error below one grey level, several times faster.
-        sub_u8 = cv2.convertScaleAbs(sub)
-        channels = cv2.split(sub_u8) if over else [sub_u8]
-        keep = cv2.bitwise_not(channels[-1])
-        out = cv2.multiply(roi, cv2.merge([keep, keep, keep]), scale=1.0 / 255.0)
+        # (cv2.split/merge are ~10x slower than these colour conversions on strided views.)
+        keep = cv2.bitwise_not(cv2.extractChannel(sub, 3) if over else np.ascontiguousarray(sub[..., 0]))
+        out = cv2.multiply(roi, cv2.cvtColor(keep, cv2.COLOR_GRAY2BGR), scale=1.0 / 255.0)
         if over:
-            out = cv2.add(out, cv2.merge(channels[:3]))
+            out = cv2.add(out, cv2.cvtColor(sub, cv2.COLOR_BGRA2BGR))
         frame[fy0:fy1, fx0:fx1] = out

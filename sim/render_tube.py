@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 F32 = NDArray[np.float32]
+U8 = NDArray[np.uint8]
 STACK_SIGMAS_PX = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
 
 
@@ -54,13 +55,13 @@ class TubeRaster:
     signed_dist: F32
 
 
-def clip_segment(p0: NDArray[np.float64], p1: NDArray[np.float64], lo: tuple[float, float],
-                 hi: tuple[float, float]) -> tuple[float, float] | None:
+def clip_segment(p0: tuple[float, float] | NDArray[np.float64], p1: tuple[float, float] | NDArray[np.float64],
+                 lo: tuple[float, float], hi: tuple[float, float]) -> tuple[float, float] | None:
     """Liang–Barsky: the parameter range [t0, t1] of p0→p1 inside the box lo..hi, or None if outside."""
     t0, t1 = 0.0, 1.0
-    d = p1 - p0
     for axis in (0, 1):
-        for p, q in ((-d[axis], p0[axis] - lo[axis]), (d[axis], hi[axis] - p0[axis])):
+        a, d = float(p0[axis]), float(p1[axis]) - float(p0[axis])
+        for p, q in ((-d, a - lo[axis]), (d, hi[axis] - a)):
             if abs(p) < 1e-12:
                 if q < 0:
                     return None
@@ -89,7 +90,7 @@ def sub_piece(pc: TubePiece, t0: float, t1: float) -> TubePiece:
 
 def clip_piece(pc: TubePiece, lo: tuple[float, float], hi: tuple[float, float]) -> TubePiece | None:
     """The part of a piece whose axis lies inside the box lo..hi, or None."""
-    span = clip_segment(np.array(pc.p0), np.array(pc.p1), lo, hi)
+    span = clip_segment(pc.p0, pc.p1, lo, hi)
     if span is None or span[1] <= span[0]:
         return None
     return pc if span == (0.0, 1.0) else sub_piece(pc, *span)
@@ -268,8 +269,8 @@ def _sharp_weight(sigma_px: F32) -> F32:
 
 
 def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
-                 view_lo: tuple[float, float], view_hi: tuple[float, float]) -> tuple[F32, int, int] | None:
-    """Render the tube as one full-resolution layer (layer, x0, y0): sharp parts at full, blurry at 1/4 res.
+                 view_lo: tuple[float, float], view_hi: tuple[float, float]) -> tuple[U8, int, int] | None:
+    """Render the tube as one full-resolution uint8 layer (layer, x0, y0): sharp parts at full res, blurry at 1/4.
 
     The shader turns a raster into a premultiplied (h, w, c) layer; its output is blurred per pixel by
     `law` and cross-faded between bands, whose layers are summed (exact for a cross-fade) before anyone
@@ -282,16 +283,17 @@ def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
     y0 = min(y for _, _, y in layers)
     x1 = max(x + layer.shape[1] for layer, x, _ in layers)
     y1 = max(y + layer.shape[0] for layer, _, y in layers)
-    total = np.zeros((y1 - y0, x1 - x0, layers[0][0].shape[2]), np.float32)
+    total = np.zeros((y1 - y0, x1 - x0, layers[0][0].shape[2]), np.uint8)
     for layer, x, y in layers:
-        total[y - y0:y - y0 + layer.shape[0], x - x0:x - x0 + layer.shape[1]] += layer
+        view = total[y - y0:y - y0 + layer.shape[0], x - x0:x - x0 + layer.shape[1]]
+        view[...] = np.asarray(cv2.add(view, layer), np.uint8).reshape(view.shape)
     return total, x0, y0
 
 
 def _band_layers(pieces: list[TubePiece], law: BlurLaw, shader: Shader, view_lo: tuple[float, float],
-                 view_hi: tuple[float, float]) -> list[tuple[F32, int, int]]:
+                 view_hi: tuple[float, float]) -> list[tuple[U8, int, int]]:
     """The per-band full-resolution layers of `render_bands`, not yet summed."""
-    out: list[tuple[F32, int, int]] = []
+    out: list[tuple[U8, int, int]] = []
     for factor, lo, hi in BANDS:
         band = [b for pc in pieces if (b := band_piece(pc, law, lo, hi)) is not None]
         band = [c for pc in band if (c := clip_piece(pc, view_lo, view_hi)) is not None]
@@ -322,11 +324,13 @@ def _band_layers(pieces: list[TubePiece], law: BlurLaw, shader: Shader, view_lo:
             continue
         layer, cy, cx = cropped
         x0, y0 = x0 + cx, y0 + cy
+        # uint8 from here on: OpenCV's fixed-point resize and saturating add are several times faster.
+        lh, lw, nc = layer.shape
+        small_u8 = np.asarray(cv2.convertScaleAbs(layer), np.uint8).reshape(lh, lw, nc)
         if factor > 1:
-            lh, lw = layer.shape[:2]
-            big = cv2.resize(layer, (lw * factor, lh * factor), interpolation=cv2.INTER_LINEAR)
-            layer = np.asarray(big, np.float32).reshape(lh * factor, lw * factor, layer.shape[2])
-        out.append((layer, x0 * factor, y0 * factor))
+            big = cv2.resize(small_u8, (lw * factor, lh * factor), interpolation=cv2.INTER_LINEAR)
+            small_u8 = np.asarray(big, np.uint8).reshape(lh * factor, lw * factor, nc)
+        out.append((small_u8, x0 * factor, y0 * factor))
     return out
 
 
