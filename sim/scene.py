@@ -11,7 +11,9 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -28,6 +30,8 @@ GOAL_X_RANGE_M = (-1.2e-3, 2.0e-3)
 GOAL_MIN_SPACING_M = 100e-6
 SCENE_MARGIN_M = 0.5e-3
 MIN_GOAL_POINTS = 20
+VEIN_GRID_CELL_M = 25e-6
+MAX_VEINS = 60  # the lookup grid keeps one bit per vein
 
 
 @dataclass(frozen=True)
@@ -66,12 +70,45 @@ class EyeScene:
     appearance: FundusAppearance = field(default_factory=FundusAppearance)
     margin_m: float = SCENE_MARGIN_M
 
+    def __post_init__(self) -> None:
+        if len(self.veins) > MAX_VEINS:
+            raise UsageError(f"EyeScene: at most {MAX_VEINS} veins, got {len(self.veins)}")
+
+    @cached_property
+    def _vein_grid(self) -> tuple[NDArray[np.int64], float, float, float]:
+        """Bitmask grid (bit i: vein i may cover the cell), its origin x, y and cell size, all in metres.
+
+        A conservative rasterization (tube radius plus two cells) so a lookup can skip every vein that
+        certainly misses a point: most queries then test no vein at all.
+        """
+        cell = VEIN_GRID_CELL_M
+        half_x = self.camera.width_px / 2.0 / self.camera.px_per_m + 2 * self.margin_m
+        half_y = self.camera.height_px / 2.0 / self.camera.px_per_m + 2 * self.margin_m
+        nx, ny = int(2 * half_x / cell) + 1, int(2 * half_y / cell) + 1
+        grid = np.zeros((ny, nx), np.int64)
+        for i, vein in enumerate(self.veins):
+            mask = np.zeros((ny, nx), np.uint8)
+            pts = np.round((vein.centreline_m + np.array([half_x, half_y])) / cell * 16).astype(np.int32)
+            reach = float(np.max(vein.radius_m)) / cell + 2.0
+            cv2.polylines(mask, [pts.reshape(-1, 1, 2)], False, 1, thickness=int(2 * reach + 1), shift=4)
+            grid |= mask.astype(np.int64) << i
+        return grid, -half_x, -half_y, cell
+
+    def _veins_near(self, x_m: float, y_m: float) -> list[int]:
+        """Indices of the veins whose tube may cover (x, y) (all veins outside the grid)."""
+        grid, x0, y0, cell = self._vein_grid
+        j, i = int((x_m - x0) / cell + 0.5), int((y_m - y0) / cell + 0.5)
+        if not (0 <= i < grid.shape[0] and 0 <= j < grid.shape[1]):
+            return list(range(len(self.veins)))
+        bits = int(grid[i, j])
+        return [k for k in range(len(self.veins)) if bits >> k & 1]
+
     def surface_height_m(self, x_m: float, y_m: float) -> tuple[float, int | None]:
         """Height of what the tip hits going straight down at (x, y): top wall of the highest vein, or the retina."""
         retina = float(self.eye.retina_height_m(x_m, y_m))
         best, index = retina, None
-        for i, vein in enumerate(self.veins):
-            d, r, _ = vein.closest(np.array([x_m, y_m]))
+        for i in self._veins_near(x_m, y_m):
+            d, r, _ = self.veins[i].closest((x_m, y_m))
             if d < r:
                 top = retina + r + math.sqrt(r * r - d * d)
                 if top > best:
@@ -87,7 +124,7 @@ class EyeScene:
         best_in: tuple[int | None, float] = (None, math.inf)
         nearest = math.inf
         for i, vein in enumerate(self.veins):
-            d, r, _ = vein.closest(np.array([x_m, y_m]))
+            d, r, _ = vein.closest((x_m, y_m))
             nearest = min(nearest, d)
             if d < r and d < best_in[1]:
                 best_in = (i, d)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,15 +45,34 @@ class Vein:
         """Number of polyline segments (points − 1)."""
         return int(self.centreline_m.shape[0] - 1)
 
-    def closest(self, xy_m: NDArray[np.floating]) -> tuple[float, float, int]:
+    @cached_property
+    def _segments(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Segment start x, y, direction x, y and squared length, cached for `closest`."""
+        c = np.asarray(self.centreline_m, dtype=np.float64)
+        ab = c[1:] - c[:-1]
+        return c[:-1, 0].copy(), c[:-1, 1].copy(), ab[:, 0].copy(), ab[:, 1].copy(), np.maximum(
+            ab[:, 0] ** 2 + ab[:, 1] ** 2, 1e-30)
+
+    @cached_property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) of the tube: the centreline's box grown by the largest radius."""
+        c, r = self.centreline_m, float(np.max(self.radius_m))
+        return (float(c[:, 0].min()) - r, float(c[:, 1].min()) - r, float(c[:, 0].max()) + r,
+                float(c[:, 1].max()) + r)
+
+    def may_cover(self, x_m: float, y_m: float) -> bool:
+        """Cheap test: False means (x, y) is certainly outside the tube."""
+        b = self.bounds_m
+        return b[0] <= x_m <= b[2] and b[1] <= y_m <= b[3]
+
+    def closest(self, xy_m: NDArray[np.floating] | tuple[float, float]) -> tuple[float, float, int]:
         """Return (lateral distance to the centreline, radius there, segment index) for one XY point."""
-        p = np.asarray(xy_m, dtype=np.float64)[:2]
-        a = self.centreline_m[:-1]
-        ab = self.centreline_m[1:] - a
-        len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30)
-        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / len2, 0.0, 1.0)
-        nearest = a + t[:, None] * ab
-        d2 = np.einsum("ij,ij->i", p - nearest, p - nearest)
+        px, py = float(xy_m[0]), float(xy_m[1])
+        ax, ay, abx, aby, len2 = self._segments
+        dx, dy = px - ax, py - ay
+        t = np.clip((dx * abx + dy * aby) / len2, 0.0, 1.0)
+        ex, ey = dx - t * abx, dy - t * aby
+        d2 = ex * ex + ey * ey
         k = int(np.argmin(d2))
         radius = float(self.radius_m[k] + t[k] * (self.radius_m[k + 1] - self.radius_m[k]))
         return float(math.sqrt(d2[k])), radius, k

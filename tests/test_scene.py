@@ -148,3 +148,20 @@ def test_goal_candidates_are_deterministic_for_an_rng_seed_and_spaced() -> None:
     pts = np.array(a)
     gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(len(a)) * 1e9
     assert gaps.min() >= 100e-6 * scene.camera.px_per_m - 1e-6
+
+
+@pytest.mark.parametrize("seed", [0, 6])
+def test_surface_height_lookup_matches_brute_force(seed: int) -> None:
+    scene = make_scene(seed)
+    rng = np.random.default_rng(seed)
+    # Points near centrelines (where it matters) and anywhere in the view.
+    near = [v.centreline_m[rng.integers(0, len(v.centreline_m), 40)] for v in scene.veins]
+    pts = np.vstack([*near, rng.uniform(-2.4e-3, 2.4e-3, (200, 2))]) + rng.normal(0, 40e-6, (1, 2))
+    for x, y in pts:
+        retina = float(scene.eye.retina_height_m(x, y))
+        best, index = retina, None
+        for i, vein in enumerate(scene.veins):
+            d, r, _ = vein.closest(np.array([x, y]))
+            if d < r and retina + r + np.sqrt(r * r - d * d) > best:
+                best, index = retina + r + np.sqrt(r * r - d * d), i
+        assert scene.surface_height_m(x, y) == (pytest.approx(best, abs=1e-12), index)
