@@ -197,7 +197,7 @@ def random_appearance(rng: np.random.Generator) -> FundusAppearance:
     """Draw a per-eye appearance: fundus hue and brightness, vein tint, vignette, lighting, noise and drift."""
     brightness = rng.uniform(0.8, 1.1)
     red = rng.uniform(185.0, 225.0) * brightness
-    green = rng.uniform(70.0, 115.0) * brightness
+    green = min(rng.uniform(70.0, 115.0), rng.uniform(0.38, 0.5) * red / brightness) * brightness  # orange, not yellow
     blue = rng.uniform(28.0, 60.0) * brightness
     light_az = rng.uniform(math.radians(55), math.radians(125)) * (1 if rng.random() < 0.5 else -1)
     light_tan = math.tan(rng.uniform(math.radians(18), math.radians(35)))

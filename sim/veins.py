@@ -105,6 +105,11 @@ def _walk(rng: np.random.Generator, start_m: FloatArray, heading_rad: float, len
     return pts[:end]
 
 
+def _ends_inside(pts_m: FloatArray, hx: float, hy: float) -> bool:
+    """True when a walk stopped inside the box |x| <= hx, |y| <= hy (it ran out of length, not of room)."""
+    return bool(abs(pts_m[-1, 0]) <= hx and abs(pts_m[-1, 1]) <= hy)
+
+
 def _radius_profile(rng: np.random.Generator, count: int, r0_m: float, taper_per_m: float) -> FloatArray:
     """Slowly varying radius along a vein: base radius, slight taper, a gentle ripple; clipped to limits."""
     s = np.arange(count) * STEP_M
@@ -136,8 +141,8 @@ def generate_veins(rng: np.random.Generator, half_extent_m: tuple[float, float])
             exits = (np.array([hx, hy]) * 1.05 - np.sign(back) * through) / np.abs(back)
         start = through + back * float(np.min(exits))
         span = 2.5 * math.hypot(hx, hy)
-        pts = _walk(rng, start, direction, span, 0.9e3, (hx * 1.1, hy * 1.1))
-        if pts.shape[0] < 20:
+        pts = _walk(rng, start, direction, span, 0.35e3, (hx * 1.1, hy * 1.1))
+        if pts.shape[0] < 20 or _ends_inside(pts, hx, hy):
             continue
         radius = _radius_profile(rng, pts.shape[0], rng.uniform(46e-6, 58e-6), rng.uniform(0.0, 40.0))
         veins.append(Vein(pts, radius, *_wall(rng)))
@@ -148,9 +153,9 @@ def generate_veins(rng: np.random.Generator, half_extent_m: tuple[float, float])
         h = parent.heading_at(k)
         side = 1.0 if rng.random() < 0.5 else -1.0
         angle = math.atan2(h[1], h[0]) + side * rng.uniform(math.radians(30), math.radians(70))
-        pts = _walk(rng, parent.point_at(k), angle, rng.uniform(3e-3, 6e-3), 1.4e3, (hx * 1.1, hy * 1.1))
-        if pts.shape[0] < 20:
-            continue
+        pts = _walk(rng, parent.point_at(k), angle, 20e-3, 0.6e3, (hx * 1.1, hy * 1.1))
+        if pts.shape[0] < 20 or _ends_inside(pts, hx, hy):
+            continue  # a branch that curls back would end bluntly in view
         parent_r = float(parent.radius_m[k])
         r0 = min(rng.uniform(32e-6, 42e-6), parent_r * 0.9)
         radius = _radius_profile(rng, pts.shape[0], r0, rng.uniform(0.0, 60.0))
