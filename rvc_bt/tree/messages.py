@@ -1,0 +1,76 @@
+"""pydantic validation errors translated into tree-file problems: location, node path, our wording.
+
+`12.0 is above the limit 2.0`, `unknown parameter 'sped_mm_s'; did you mean 'speed_mm_s'?`,
+`missing required parameter 'duration_s' (FAILURE if the child still runs after this long)`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from rvc_bt.tree.registry import did_you_mean
+from rvc_bt.tree.source import Problem, YMap
+
+
+def join_path(base: str, parts: tuple[Any, ...]) -> str:
+    """`root.child` + ("params", "x", 0) → `root.child.params.x[0]`."""
+    out = base
+    for part in parts:
+        out += f"[{part}]" if isinstance(part, int) else f".{part}"
+    return out
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _message(err: Any, model: type[BaseModel], what: str) -> str:
+    kind = err["type"]
+    field = str(err["loc"][0]) if err["loc"] else ""
+    ctx = err.get("ctx") or {}
+    value = err.get("input")
+    if kind == "missing":
+        info = model.model_fields.get(field)
+        desc = f" ({info.description})" if info is not None and info.description else ""
+        return f"missing required {what} {field!r}{desc}"
+    if kind == "extra_forbidden":
+        known = list(model.model_fields)
+        listing = f" (known: {', '.join(known)})" if known else f" (this node takes no {what}s)"
+        return f"unknown {what} {field!r}{did_you_mean(field, known)}{listing}"
+    if kind == "less_than_equal":
+        return f"{_short(value)} is above the limit {ctx.get('le')}"
+    if kind == "greater_than_equal":
+        return f"{_short(value)} is below the limit {ctx.get('ge')}"
+    if kind == "less_than":
+        return f"{_short(value)} must be below {ctx.get('lt')}"
+    if kind == "greater_than":
+        return f"{_short(value)} must be above {ctx.get('gt')}"
+    if kind == "literal_error":
+        expected = str(ctx.get("expected", ""))
+        options = [part.strip().strip("'") for part in expected.replace(" or ", ",").split(",") if part.strip()]
+        hint = did_you_mean(str(value), options) if isinstance(value, str) else ""
+        return f"{_short(value)} is not one of {expected}{hint}"
+    msg = str(err.get("msg", kind))
+    return f"{_short(value)}: {msg[:1].lower()}{msg[1:]}"
+
+
+def translate(exc: ValidationError, where: YMap, path: str, model: type[BaseModel], what: str) -> list[Problem]:
+    """One Problem per pydantic error, placed at the offending key/value of `where` (a located mapping)."""
+    problems = []
+    for err in exc.errors():
+        loc_parts = tuple(err["loc"])
+        field = str(loc_parts[0]) if loc_parts else ""
+        if err["type"] == "extra_forbidden":
+            loc = where.key_loc(field)
+        elif field in where:
+            loc = where.value_loc(field)
+        else:
+            loc = where.loc
+        message = _message(err, model, what)
+        if field in where.notes:
+            message += f" (from --set {where.notes[field]})"
+        problems.append(Problem(loc, join_path(path, loc_parts), message))
+    return problems
