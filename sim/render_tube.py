@@ -185,20 +185,18 @@ def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_p
         ax, ay = gx - np.float32(pc.p0[0]), gy - np.float32(pc.p0[1])
         along = ax * np.float32(ux) + ay * np.float32(uy)
         lat = ax * np.float32(-uy) + ay * np.float32(ux)
-        t = np.clip(along / np.float32(length), 0.0, 1.0)
+        t = np.clip(along * np.float32(1.0 / length), 0.0, 1.0)
         r = np.float32(pc.r0) + t * np.float32(pc.r1 - pc.r0)
-        dist = np.abs(lat)
-        end_cov: F32 | float = 1.0
-        if pc.cap0:
-            dist = np.where(along < 0, np.sqrt(along * along + lat * lat), dist)
-        else:
-            end_cov = np.clip(along + 0.5, 0.0, 1.0)
-        if pc.cap1:
-            over = along - np.float32(length)
-            dist = np.where(over > 0, np.sqrt(over * over + lat * lat), dist)
-        else:
-            end_cov = np.minimum(end_cov, np.clip(np.float32(length) - along + 0.5, 0.0, 1.0))
-        cov = np.clip(r - dist + 0.5, 0.0, 1.0) * end_cov
+        # Distance to the axis, or to a capped end beyond it; an uncapped end is cut flat by end_cov.
+        lo = 0.0 if pc.cap0 else -math.inf
+        hi = length if pc.cap1 else math.inf
+        excess = along - np.clip(along, lo, hi)
+        dist = np.sqrt(lat * lat + excess * excess)
+        cov = np.clip(r - dist + 0.5, 0.0, 1.0)
+        if not pc.cap0:
+            cov *= np.clip(along + 0.5, 0.0, 1.0)
+        if not pc.cap1:
+            cov *= np.clip(np.float32(length + 0.5) - along, 0.0, 1.0)
         sd = dist - r
         if first:  # nothing drawn yet: no nearest-piece contest
             first = False
