@@ -31,11 +31,9 @@ class Document:
 
 
 def load_document(path: Path, problems: list[Problem], params: YMap | None = None,
-                  chain: tuple[Path, ...] = (), include_loc: Loc | None = None) -> Document | None:
-    """Load `path` (included with `params` through `chain`), appending every problem found; None if unusable."""
+                  chain: tuple[Path, ...] = (), site: str = "") -> Document | None:
+    """Load `path` (included at node path `site` with `params` through `chain`), appending every problem."""
     data, found = load_source(path)
-    if found and data is None and include_loc is not None and not path.exists():
-        return None  # the include site reports the missing file
     problems.extend(found)
     if data is None:
         return None
@@ -53,7 +51,7 @@ def load_document(path: Path, problems: list[Problem], params: YMap | None = Non
     if not isinstance(name, str) or not name:
         problems.append(Problem(data.value_loc("name"), "name", f"expected a non-empty string, got {name!r}"))
         name = path.stem
-    values = _param_values(data, params, path, problems)
+    values = _param_values(data, params, path, problems, site)
     if "root" not in data:
         problems.append(Problem(top, "", "missing required key 'root' (the tree's top node)"))
         return None
@@ -84,7 +82,8 @@ def _check_version(data: YMap, path: Path, problems: list[Problem]) -> bool:
     return True
 
 
-def _param_values(data: YMap, given: YMap | None, path: Path, problems: list[Problem]) -> dict[str, Any] | None:
+def _param_values(data: YMap, given: YMap | None, path: Path, problems: list[Problem],
+                  site: str) -> dict[str, Any] | None:
     """Defaults of the file's `params:` updated with `given` (from the include site); unknown names are errors."""
     declared = data.get("params", None)
     if declared is None:
@@ -97,7 +96,7 @@ def _param_values(data: YMap, given: YMap | None, path: Path, problems: list[Pro
     for key, value in (given or {}).items():
         if key not in declared:
             assert given is not None
-            problems.append(Problem(given.key_loc(key), f"params.{key}",
+            problems.append(Problem(given.key_loc(key), f"{site}.params.{key}",
                                     f"{path.name} declares no parameter {key!r}{did_you_mean(key, list(declared))}"
                                     f" (declared: {', '.join(declared) or 'none'})"))
             continue
@@ -178,12 +177,12 @@ def _include(node: YMap, path: str, file: Path, chain: tuple[Path, ...], problem
         problems.append(Problem(node.value_loc("params"), f"{path}.params",
                                 f"expected a mapping of substitutions, got {_type(params)}"))
         params = None
-    doc = load_document(included, problems, params, chain, node.value_loc("include"))
+    doc = load_document(included, problems, params, chain, path)
     if doc is None:
         return None
     root = doc.root
     if isinstance(root, YMap):
-        root.origin = str(included)
+        root.origin = target
         name = node.get("name")
         if name is not None:
             _rename(root, name, node.value_loc("name"))

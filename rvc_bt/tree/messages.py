@@ -10,7 +10,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from rvc_bt.tree.registry import did_you_mean
+from rvc_bt.tree.registry import closest, did_you_mean
 from rvc_bt.tree.source import Problem, YMap
 
 
@@ -51,7 +51,8 @@ def _message(err: Any, model: type[BaseModel], what: str) -> str:
     if kind == "literal_error":
         expected = str(ctx.get("expected", ""))
         options = [part.strip().strip("'") for part in expected.replace(" or ", ",").split(",") if part.strip()]
-        hint = did_you_mean(str(value), options) if isinstance(value, str) else ""
+        near = closest(value, options, n=1) if isinstance(value, str) else []
+        hint = f"; did you mean {near[0]!r}?" if near else ""
         return f"{_short(value)} is not one of {expected}{hint}"
     msg = str(err.get("msg", kind))
     return f"{_short(value)}: {msg[:1].lower()}{msg[1:]}"

@@ -145,7 +145,7 @@ def parse_text(text: str, path: Path) -> tuple[Any, list[Problem]]:
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         loc = Loc(path, mark.line + 1, mark.column + 1) if mark is not None else Loc(path, 1, 1)
-        what = " ".join(part for part in (exc.context, exc.problem) if part)
+        what = ": ".join(part for part in (exc.context, exc.problem) if part)
         return None, [Problem(loc, "", f"YAML syntax error: {what}")]
     except yaml.YAMLError as exc:
         return None, [Problem(Loc(path, 1, 1), "", f"YAML error: {exc}")]

@@ -59,6 +59,7 @@ class Validator:
     def __init__(self, registry: Registry, problems: list[Problem]) -> None:
         self.registry = registry
         self.problems = problems
+        self._origin = ""  # the include file of the node being validated ("" for the top file)
 
     def add(self, loc: Loc, path: str, message: str) -> None:
         self.problems.append(Problem(loc, path, message))
@@ -77,8 +78,16 @@ class Validator:
         if not isinstance(raw, YMap):
             self.add(loc, path, f"expected a node mapping with one kind key ({_KIND_LIST}), got {raw!r}")
             return None
+        outer = self._origin
         if raw.origin:
             path = f"{path}<{raw.origin}>"
+            self._origin = raw.origin
+        try:
+            return self._node(raw, path)
+        finally:
+            self._origin = outer
+
+    def _node(self, raw: YMap, path: str) -> NodeSpec | None:
         keys = kind_keys(raw)
         if not keys:
             self._no_kind(raw, path)
@@ -97,7 +106,7 @@ class Validator:
                      f"expected the node name after '{kind.key}:', got {name!r}")
             name = f"<{kind.key} at {raw.loc.line}:{raw.loc.col}>"
         spec = NodeSpec(kind=kind.key, name=name, loc=raw.key_loc(kind.key), path=path,
-                        included_from=raw.origin)
+                        included_from=self._origin)
         spec.fields = self._fields(raw, kind, path)
         if "children" in kind.structural:
             spec.children = self._children(raw, kind, path)
@@ -212,7 +221,7 @@ class Validator:
             self.add(raw.value_loc("name"), f"{path}.name", f"expected a non-empty node name, got {name!r}")
             name = snake_case(type_name)
         spec = NodeSpec(kind=kind.key, name=name, loc=raw.key_loc(kind.key), path=path, type_name=type_name,
-                        included_from=raw.origin)
+                        included_from=self._origin)
         try:
             cls = self.registry.get(kind.key, type_name)
         except UsageError as exc:

@@ -1,0 +1,4 @@
+version: 1
+root:
+  skill: Move
+  params: {ticks: 2, ticks: 3}

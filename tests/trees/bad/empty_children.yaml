@@ -1,0 +1,5 @@
+version: 1
+root:
+  selector: fallback
+  memory: false
+  children: []

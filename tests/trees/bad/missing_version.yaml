@@ -1,0 +1,2 @@
+root:
+  skill: Move

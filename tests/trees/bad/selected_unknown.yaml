@@ -1,0 +1,6 @@
+version: 1
+root:
+  parallel: watch
+  policy: success_on_selected
+  selected: [mvoe]
+  children: [{skill: Move}]
