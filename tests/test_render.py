@@ -139,6 +139,20 @@ def test_tip_pixel_lies_where_the_camera_projects_it(renderer: MicroscopeRendere
     assert abs(us[far] - u_tip) <= 1.0 and abs(vs[far] - v_tip) <= 1.0
 
 
+@pytest.mark.parametrize("yaw_deg", [-35.0, 20.0, 160.0])
+def test_tip_pixel_of_a_turned_needle(renderer: MicroscopeRenderer, scene: EyeScene, yaw_deg: float) -> None:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    tip = tip_above_retina(scene, 0.2e-3, -0.3e-3, 30e-6)
+    state = NeedleRenderState(tip + turn @ (HOLDER - TIP), tip + turn @ (ELBOW - TIP), tip)
+    mask = needle_only(renderer, state)[..., 0] > 25
+    vs, us = np.nonzero(mask)
+    direction = np.array([c, -s])  # the tip segment's image direction (v grows downwards)
+    far = int(np.argmax(us * direction[0] + vs * direction[1]))
+    u_tip, v_tip = scene.camera.project(tip)
+    assert np.hypot(us[far] - u_tip, vs[far] - v_tip) <= 1.5
+
+
 def shadow_offset_px(renderer: MicroscopeRenderer, scene: EyeScene, height_m: float) -> float:
     """Mean distance from the tip segment's axis to the shadow darkening next to it."""
     tip = tip_above_retina(scene, 0.6e-3, 0.0, height_m)
