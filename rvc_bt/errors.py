@@ -33,3 +33,18 @@ class DeviceError(RvcError, ConnectionError):
 
 class NotAvailableError(RvcError, RuntimeError):
     """A capability this build does not have yet; the message says which and why."""
+
+
+class TreeError(UsageError):
+    """A tree file that does not load: syntax, structure, unknown node, bad parameter, include cycle.
+
+    The message starts with FILE:LINE:COL and names the node path (e.g. root.children[2].params.speed_mm_s).
+    """
+
+
+class CalibrationError(UsageError):
+    """A calibration file that is missing, corrupt, stale, or made for another camera."""
+
+
+class WeightsError(UsageError):
+    """A model weights file that is missing or corrupt."""

@@ -8,8 +8,6 @@ The simulator runs as a child process (`python -m sim`): rvc_bt never imports `s
 from __future__ import annotations
 
 import hashlib
-import socket
-import subprocess
 import sys
 import threading
 import time
@@ -18,6 +16,7 @@ from typing import Any
 
 import zenoh
 
+from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.errors import DeviceError
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
 from rvc_bt.transport.codec import EStop, Frame, JsonMessage, RobotCommand, RobotState
@@ -25,13 +24,6 @@ from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
 
 CONTROL_PERIOD_S = 1.0 / 60.0
-
-
-def free_loopback_endpoint() -> str:
-    """A Zenoh endpoint on a TCP port of 127.0.0.1 that is free right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
 def frame_digest(frame: Frame) -> str:
@@ -139,38 +131,6 @@ class SimClient:
         for item in (self.states, self.frame_sub, self.truth_sub, self.commands, self.estops):
             item.close()
         self.session.close()
-
-
-def start_simulator(args: Sequence[str], ready_timeout_s: float = 60.0) -> subprocess.Popen[str]:
-    """Start `python -m sim ARGS` and wait for its ready line; the caller stops it (terminate + wait)."""
-    proc = subprocess.Popen([sys.executable, "-m", "sim", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
-    assert proc.stdout is not None
-    deadline = time.monotonic() + ready_timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if "rvc-bt sim ready" in line:
-            return proc
-        if not line and proc.poll() is not None:
-            break
-    proc.kill()
-    proc.wait()
-    raise DeviceError(f"simulator {list(args)!r} did not become ready within {ready_timeout_s} s "
-                      f"(exit code {proc.poll()})")
-
-
-def stop_simulator(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> int:
-    """SIGTERM the simulator and wait (kill after `timeout_s`); returns its exit code."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    if proc.stdout is not None:
-        proc.stdout.close()
-    return int(proc.returncode)
 
 
 def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str, Any]:

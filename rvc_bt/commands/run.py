@@ -1,11 +1,14 @@
-"""`rvc-bt run TREE`: run a procedure tree against the embedded simulator or networked devices."""
+"""`rvc-bt run TREE`: run a procedure tree against the embedded simulator (default) or networked devices."""
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
+from typing import Any
 
-from rvc_bt.errors import NotAvailableError, UsageError
+from rvc_bt.errors import UsageError
+from rvc_bt.transport.session import TransportConfig, add_transport_arguments
 
 NAME = "run"
 HELP = "run a procedure tree (embedded simulator by default)"
@@ -14,15 +17,79 @@ HELP = "run a procedure tree (embedded simulator by default)"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("tree", type=Path, help="tree file (YAML)")
     parser.add_argument("--seed", type=int, default=0, help="simulator seed (eye, veins, noise)")
-    parser.add_argument("--goal", help="goal pixel X,Y; default: a vein in view chosen automatically")
+    parser.add_argument("--goal", help="goal pixel X,Y; default: a vein near the tip, found in the first frame")
     parser.add_argument("--realtime", action="store_true", help="wall-clock time instead of lockstep")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                        help="override a node parameter (repeatable)")
+    parser.add_argument("--calibration", type=Path, help="camera-robot calibration file (rvc-bt calibrate)")
+    parser.add_argument("--weights", type=Path, help="puncture CNN weights (default: the shipped ones)")
+    parser.add_argument("--motion", help="embedded simulator only: eye motion AMPLITUDE_UM,FREQ_HZ")
+    parser.add_argument("--max-duration", type=float, default=60.0, help="time budget in seconds (default 60)")
     parser.add_argument("--json", type=Path, help="write the run summary as JSON to this file")
+    add_transport_arguments(parser)
+
+
+def _fmt(value: Any, unit: str) -> str:
+    return "—" if value is None else f"{value:.1f} {unit}"
 
 
 def run(args: argparse.Namespace) -> int:
+    from rvc_bt.executive.session import TrialOptions, parse_goal, run_trial
+    from rvc_bt.tree.load import load_tree
+
     if not args.tree.is_file():
         raise UsageError(f"{args.tree}: no such tree file")
-    raise NotAvailableError(
-        "the behaviour-tree executive is not built yet (issue 6: YAML trees, skills, `run`). "
-        "What exists: `rvc-bt bench mpc` (the RCM-constrained MPC)."
-    )
+    tree = load_tree(args.tree, args.overrides)  # TreeError (exit 2) before anything moves
+    goal = parse_goal(args.goal)
+    networked = bool(args.connect or args.listen or args.zenoh_config)
+    transport = TransportConfig.from_args(args) if networked else None
+    options = TrialOptions(tree=tree, seed=args.seed, goal_px=goal, realtime=args.realtime, transport=transport,
+                           calibration_file=args.calibration, weights_file=args.weights,
+                           max_duration_s=args.max_duration, motion=args.motion)
+    result = run_trial(options)
+    m = result.metrics
+    procedure_ok = procedure_succeeded(result.outcome.success, m, _inserts(tree))
+    summary = {
+        "outcome": "success" if procedure_ok else "failure",
+        "seed": args.seed,
+        "trial_id": result.trial_id,
+        "tree": str(args.tree),
+        "status": result.outcome.status,
+        "reason": result.outcome.reason,
+        "goal_px": result.shared.get("goal_px"),
+        "xy_error_um": m.get("xy_error_um"),
+        "contact_overshoot_um": m.get("contact_overshoot_um"),
+        "puncture_overshoot_um": m.get("puncture_overshoot_um"),
+        "duration_s": result.outcome.duration_s,
+        "double_puncture": m.get("double_puncture"),
+        "tissue_damage": m.get("tissue_damage"),
+        "rcm_error_max_um": m.get("rcm_error_max_um"),
+        "recording": None,
+        "wall_s": result.outcome.wall_s,
+    }
+    print(f"{summary['outcome'].upper()}: {result.outcome.reason}")
+    print(f"  goal {summary['goal_px']}  XY error {_fmt(summary['xy_error_um'], 'µm')}  "
+          f"contact overshoot {_fmt(summary['contact_overshoot_um'], 'µm')}  "
+          f"puncture overshoot {_fmt(summary['puncture_overshoot_um'], 'µm')}")
+    print(f"  duration {summary['duration_s']:.1f} s simulated ({summary['wall_s']:.1f} s wall)  "
+          f"RCM max {_fmt(summary['rcm_error_max_um'], 'µm')}  double puncture {summary['double_puncture']}  "
+          f"tissue damage {summary['tissue_damage']}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0 if procedure_ok else 1
+
+
+def procedure_succeeded(tree_succeeded: bool, metrics: dict[str, Any], inserts: bool) -> bool:
+    """The tree succeeded and, where the simulator's truth is known, it shows a clean cannulation."""
+    if not tree_succeeded:
+        return False
+    if not metrics:  # real devices: the tree's own verdict is all there is
+        return True
+    if metrics.get("double_puncture") or metrics.get("tissue_damage"):
+        return False
+    return not inserts or metrics.get("punctures", 0) >= 1
+
+
+def _inserts(tree: Any) -> bool:
+    return any(type(node).__name__ == "InsertUntilPuncture" for node in tree.nodes.values())

@@ -56,6 +56,7 @@ class MpcSettings:
     horizon: int = 10
     blocks: tuple[int, ...] | None = None  # move blocking: steps per decision block; None = default_blocks
     dt_s: float = 1.0 / 60.0
+    latency_steps: int = 0  # device command latency: the command takes effect this many steps later
     rcm_tolerance_m: float = 10e-6
     rcm_margin: float = 0.3
     rcm_recovery_m_per_step: float = 2e-6
@@ -203,6 +204,9 @@ class RcmMpc:
         if previous.shape != (n,) or not np.all(np.isfinite(previous)):
             previous = np.zeros(n)
 
+        # With a command latency, the commands already sent move the robot first: plan from where they lead.
+        if s.latency_steps:
+            q = q + previous * s.dt_s * s.latency_steps
         kin = self.robot.kinematics(q)
         rcm_vec = self.robot.rcm_error(kin)
         rcm_now = float(np.linalg.norm(rcm_vec))

@@ -1,0 +1,94 @@
+"""Ground-truth evaluation of one run (simulator only): listens on the truth key while the executive runs,
+then computes DESIGN.md's `run` metrics. The executive never reads this; only the summary does.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from rvc_bt.transport.bus import TypedSubscriber
+from rvc_bt.transport.codec import JsonMessage
+from rvc_bt.transport.keys import Keys
+
+
+class TruthMonitor:
+    """Collects the simulator's truth records (per control step) and events."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
+        self._lock = threading.Lock()
+        self.records: list[dict[str, Any]] = []
+        self.events: list[dict[str, Any]] = []
+        self._sub = TypedSubscriber(session, keys.sim_truth, JsonMessage, self._on_truth)
+
+    def _on_truth(self, message: JsonMessage) -> None:
+        if message.kind != "truth":
+            return
+        with self._lock:
+            self.records.append(message.data)
+            self.events.extend(message.data.get("events", []))
+
+    def close(self) -> None:
+        self._sub.close()
+
+    def first_event(self, kind: str) -> dict[str, Any] | None:
+        with self._lock:
+            return next((e for e in self.events if e.get("type") == kind), None)
+
+    def count(self, kind: str) -> int:
+        with self._lock:
+            return sum(1 for e in self.events if e.get("type") == kind)
+
+    def record_at(self, stamp_s: float) -> dict[str, Any] | None:
+        """The truth record of the step stamped `stamp_s` (or the last one before it)."""
+        with self._lock:
+            best = None
+            for rec in self.records:
+                if rec.get("stamp_s", math.inf) <= stamp_s + 1e-9:
+                    best = rec
+            return best
+
+    def nominal_z_at(self, stamp_s: float) -> float | None:
+        rec = self.record_at(stamp_s)
+        return None if rec is None else float(rec["nominal_tip_m"][2])
+
+    def rcm_error_max_um(self) -> float | None:
+        with self._lock:
+            values = [float(r["rcm_error_m"]) for r in self.records if r.get("rcm_error_m") is not None]
+        return max(values) * 1e6 if values else None
+
+
+def summarize_run(truth: TruthMonitor, shared: dict[str, Any], px_per_mm: float) -> dict[str, Any]:
+    """XY error at the true contact, contact and puncture overshoot along Z, events, RCM error."""
+    out: dict[str, Any] = {"xy_error_um": None, "contact_overshoot_um": None, "puncture_overshoot_um": None}
+    goal = shared.get("goal_px")
+    contact = truth.first_event("contact")
+    if goal is not None:
+        # Where the needle landed (the true first contact); without contact, where navigation left it.
+        when = contact["stamp_s"] if contact else shared.get("navigated_stamp_s", math.inf)
+        rec = truth.record_at(when)
+        if rec is not None and rec.get("tip_px") is not None:
+            error_px = float(np.hypot(rec["tip_px"][0] - goal[0], rec["tip_px"][1] - goal[1]))
+            out["xy_error_um"] = error_px / px_per_mm * 1e3
+    if contact is not None and "contact_stamp_s" in shared:
+        z_true = truth.nominal_z_at(contact["stamp_s"])
+        z_stop = truth.nominal_z_at(shared["contact_stamp_s"])
+        if z_true is not None and z_stop is not None:
+            out["contact_overshoot_um"] = (z_true - z_stop) * 1e6
+    puncture = truth.first_event("puncture")
+    if puncture is not None and "puncture_stamp_s" in shared:
+        z_true = truth.nominal_z_at(puncture["stamp_s"])
+        z_stop = truth.nominal_z_at(shared["puncture_stamp_s"])
+        if z_true is not None and z_stop is not None:
+            out["puncture_overshoot_um"] = (z_true - z_stop) * 1e6
+    out["contact_detected_before_true_contact"] = bool(
+        "contact_stamp_s" in shared and (contact is None or shared["contact_stamp_s"] < contact["stamp_s"] - 1e-9))
+    out["punctures"] = truth.count("puncture")
+    out["double_puncture"] = truth.count("double_puncture") > 0
+    out["tissue_damage"] = truth.count("tissue_damage") > 0
+    out["rcm_error_max_um"] = truth.rcm_error_max_um()
+    return out

@@ -1,0 +1,1 @@
+"""The executive's runtime: device links, the per-tick loop, perception on each frame, snapshots."""

@@ -1,0 +1,70 @@
+"""Everything the executive reads from and writes to the devices, over one Zenoh session.
+
+In: robot state, camera frames, goals from the console, e-stop notices; queried once: the robot
+description and the camera info. Out: robot commands, tree snapshots, e-stop. Nothing here reads the
+simulator's ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import zenoh
+
+from rvc_bt.errors import DeviceError
+from rvc_bt.model.description import RobotDescription
+from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
+from rvc_bt.transport.codec import CameraInfo, EStop, Frame, Goal, JsonMessage, RobotState
+from rvc_bt.transport.keys import Keys
+from rvc_bt.transport.session import TransportConfig, open_session
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What the devices told us about themselves at connection time."""
+
+    description: RobotDescription
+    camera: CameraInfo
+
+
+class DeviceLink:
+    """The executive's one session: subscribers, publishers and the start-up queries."""
+
+    def __init__(self, config: TransportConfig) -> None:
+        self.keys = Keys(config.ns)
+        self.session: zenoh.Session = open_session(config)
+        self.states: TypedSubscriber[RobotState] = TypedSubscriber(self.session, self.keys.robot_state, RobotState)
+        self.frames: TypedSubscriber[Frame] = TypedSubscriber(self.session, self.keys.frame, Frame)
+        self.goals: TypedSubscriber[Goal] = TypedSubscriber(self.session, self.keys.ui_goal, Goal)
+        self.commands = TypedPublisher(self.session, self.keys.robot_command, express=True)
+        self.snapshots = TypedPublisher(self.session, self.keys.bt_snapshot)
+        self.estops = TypedPublisher(self.session, self.keys.estop, express=True)
+
+    def fetch_info(self, timeout_s: float = 10.0) -> DeviceInfo:
+        """Query the robot description and camera info (blocks; DeviceError naming the silent key)."""
+        description = query(self.session, self.keys.robot_description, RobotDescription, timeout_s)
+        camera = query(self.session, self.keys.camera_info, CameraInfo, timeout_s)
+        return DeviceInfo(description=description, camera=camera)
+
+    def wait_state(self, after_seq: int, timeout_s: float) -> RobotState:
+        """Block until a robot state newer than `after_seq` arrives (DeviceError when the robot is silent)."""
+        state = self.states.wait_for(lambda s: s.seq > after_seq, timeout_s)
+        if state is None:
+            raise DeviceError(f"robot: no state newer than seq {after_seq} on {self.keys.robot_state!r} "
+                              f"within {timeout_s:.1f} s (is the robot device running?)")
+        return state
+
+    def wait_frame(self, min_stamp_s: float, timeout_s: float) -> Frame | None:
+        """Block until a frame stamped at or after `min_stamp_s` arrives; None on timeout."""
+        return self.frames.wait_for(lambda f: f.stamp_s >= min_stamp_s - 1e-9, timeout_s)
+
+    def publish_snapshot(self, data: dict) -> None:
+        self.snapshots.put(JsonMessage(kind="snapshot", data=data))
+
+    def estop(self, engaged: bool, source: str, stamp_s: float) -> None:
+        self.estops.put(EStop(engaged=engaged, source=source, stamp_s=stamp_s))
+
+    def close(self) -> None:
+        for item in (self.states, self.frames, self.goals, self.commands, self.snapshots, self.estops):
+            item.close()
+        self.session.close()

@@ -1,0 +1,53 @@
+"""Choose a goal on a vein from pixels alone, for `rvc-bt run` without `--goal` (a stand-in for the click).
+
+Veins are dark, elongated and 8–16 px wide at 136 px/mm: a black-hat of the green channel, thresholded,
+gives a vessel mask; its distance transform gives centrelines with their half widths. The pick is the
+widest centreline point within reach of the tip, away from the needle and its shadow and from the
+image border. No simulator truth is used.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from rvc_bt.errors import UsageError
+
+
+def vessel_mask(image_bgr: NDArray[np.uint8], kernel_px: int = 31) -> NDArray[np.uint8]:
+    """Binary mask (255) of dark tubular structures."""
+    channel = image_bgr[:, :, 1] if image_bgr.ndim == 3 else image_bgr
+    green = cv2.GaussianBlur(np.ascontiguousarray(channel), (5, 5), 0)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel_px, kernel_px))
+    blackhat = cv2.morphologyEx(green, cv2.MORPH_BLACKHAT, kernel)
+    _, mask = cv2.threshold(blackhat, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)), dtype=np.uint8)
+
+
+def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reach_px: float = 180.0,
+              min_half_width_px: float = 3.5, border_px: int = 40,
+              needle_keepout_px: float = 40.0) -> tuple[float, float]:
+    """Return a goal pixel (u, v) on a vein near the tip; UsageError when there is none."""
+    height, width = image_bgr.shape[:2]
+    mask = vessel_mask(image_bgr)
+    distance = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+    # Ridge of the distance transform = centreline.
+    ridge = (distance >= cv2.dilate(distance, np.ones((3, 3), np.uint8)) - 1e-3) & (distance >= min_half_width_px)
+    vs, us = np.nonzero(ridge)
+    if us.size == 0:
+        raise UsageError("no vein found in the first frame to choose a goal from; pass --goal X,Y")
+    tu, tv = tip_uv_px
+    offset_u, offset_v = us - tu, vs - tv
+    reach = np.hypot(offset_u, offset_v)
+    # The needle and its shadow come in from the left of the tip: keep the goal ahead of it or well aside.
+    behind_needle = (offset_u < 0) & (np.abs(offset_v) < needle_keepout_px)
+    inside = (us > border_px) & (us < width - border_px) & (vs > border_px) & (vs < height - border_px)
+    ok = inside & ~behind_needle & (reach < reach_px) & (reach > 10)
+    if not np.any(ok):
+        raise UsageError(f"no vein within {reach_px:.0f} px of the needle tip to choose a goal from; "
+                         "pass --goal X,Y")
+    # Prefer wide, straight-ish vein points (high distance) that are close to the tip.
+    score = distance[vs, us] - 0.01 * reach
+    best = int(np.argmax(np.where(ok, score, -np.inf)))
+    return float(us[best]), float(vs[best])

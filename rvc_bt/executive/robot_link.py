@@ -1,0 +1,113 @@
+"""The robot as the skills see it: the latest state, and one joint-velocity command per control tick.
+
+Commands carry the seq of the state they answer (lockstep: the device advances when the command for its
+current step arrives), a stamp and a deadline after which the device stops by itself. Whatever the tree
+does in a tick, exactly one command goes out when the tick ends (`flush`): the last one set in the tick
+(so a halted skill's stop wins over its own earlier command), or zero velocity when nothing moved.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rvc_bt.log import get_logger
+from rvc_bt.transport.bus import TypedPublisher
+from rvc_bt.transport.codec import RobotCommand, RobotState
+
+Array = NDArray[np.float64]
+_log = get_logger("robot")
+
+
+@dataclass
+class CommandLog:
+    """The commands sent so far (for summaries, recordings and tests)."""
+
+    sent: int = 0
+    stops: int = 0
+    last_reason: str = ""
+    history: list[tuple[int, tuple[float, ...]]] = field(default_factory=list)
+    keep_history: bool = False
+
+
+class RobotLink:
+    """Latest robot state in, one command per tick out; `stop()` is always safe to call."""
+
+    def __init__(self, publisher: TypedPublisher, n_joints: int, deadline_periods: float = 3.0,
+                 control_period_s: float = 1.0 / 60.0, sender: str = "executive") -> None:
+        self._publisher = publisher
+        self.n_joints = n_joints
+        self.deadline_periods = deadline_periods
+        self.control_period_s = control_period_s
+        self.sender = sender
+        self.state: RobotState | None = None
+        self._pending: Array | None = None
+        self._pending_reason = ""
+        self._state_wall_s: float | None = None
+        self.log = CommandLog()
+        self.last_dq = np.zeros(n_joints)
+
+    @property
+    def q(self) -> Array:
+        if self.state is None:
+            raise RuntimeError("robot link: no robot state yet")
+        return np.asarray(self.state.q, dtype=float)
+
+    @property
+    def dq(self) -> Array:
+        return self.last_dq.copy()
+
+    def begin_tick(self, state: RobotState) -> None:
+        """Take the state this tick answers; nothing is commanded yet."""
+        self.state = state
+        self._state_wall_s = time.monotonic()
+        self._pending = None
+        self._pending_reason = ""
+
+    @property
+    def commanded_this_tick(self) -> bool:
+        return self._pending is not None
+
+    def command(self, dq: Array, reason: str = "") -> None:
+        """Set this tick's joint velocities (the last call in a tick wins; sent by `flush`)."""
+        values = np.asarray(dq, dtype=float)
+        if values.shape != (self.n_joints,) or not np.all(np.isfinite(values)):
+            _log.error("command_refused", reason="non-finite or wrong length", dq=repr(values))
+            values = np.zeros(self.n_joints)
+        self._pending = values
+        self._pending_reason = reason
+
+    def stop(self, reason: str = "") -> None:
+        """Command zero velocity for this tick (halted skill, guard failure, shutdown)."""
+        self.log.stops += 1
+        _log.info("robot_stop", reason=reason)
+        self.command(np.zeros(self.n_joints), reason=reason or "stop")
+
+    def flush(self) -> RobotCommand | None:
+        """Publish this tick's one command (zero when nothing was set); returns it."""
+        if self.state is None:
+            return None
+        values = self._pending if self._pending is not None else np.zeros(self.n_joints)
+        stamp = self.state.stamp_s
+        cmd = RobotCommand(seq=self.state.seq, stamp_s=stamp,
+                           deadline_s=stamp + self.deadline_periods * self.control_period_s,
+                           dq=tuple(float(v) for v in values), sender=self.sender)
+        self._publisher.put(cmd)
+        self.last_dq = values
+        self.log.sent += 1
+        self.log.last_reason = self._pending_reason or "hold"
+        if self.log.keep_history:
+            self.log.history.append((cmd.seq, cmd.dq))
+        self._pending = None
+        return cmd
+
+    def is_moving(self, threshold: float = 1e-12) -> bool:
+        return bool(np.any(np.abs(self.last_dq) > threshold))
+
+    def state_age_wall_s(self) -> float:
+        """Wall-clock seconds since the current state arrived (inf without one)."""
+        return math.inf if self._state_wall_s is None else time.monotonic() - self._state_wall_s

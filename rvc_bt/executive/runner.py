@@ -1,0 +1,131 @@
+"""The executive loop: one tree tick per robot state, perception on each new frame, one command per tick.
+
+Lockstep (the default with the embedded simulator) and real time run the same loop: wait for the next
+robot state, process the frame that belongs to it, tick the tree once, send the tick's command, publish a
+snapshot when the tree changed. It ends when the root succeeds or fails, on the time budget, on a silent
+device, or on Ctrl-C; in every case the running skill is halted and a zero-velocity command goes out.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import py_trees
+
+from rvc_bt.errors import DeviceError
+from rvc_bt.executive.device_link import DeviceLink
+from rvc_bt.executive.robot_link import RobotLink
+from rvc_bt.executive.snapshot import SnapshotStream
+from rvc_bt.log import get_logger
+from rvc_bt.transport.codec import Frame, RobotState
+
+_log = get_logger("executive")
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How the tree ended: status of the root, why, and how long it took (simulated and wall)."""
+
+    status: str  # "success" | "failure" | "interrupted" | "timeout" | "device_lost"
+    reason: str
+    ticks: int
+    duration_s: float
+    wall_s: float
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+
+class Executive:
+    """Runs one tree against the devices behind a DeviceLink."""
+
+    def __init__(self, root: py_trees.behaviour.Behaviour, link: DeviceLink, robot: RobotLink,
+                 on_frame: Callable[[Frame, RobotState], None], snapshots: SnapshotStream | None,
+                 entries: Callable[[], dict], frame_rate_hz: float, lockstep: bool = True,
+                 state_timeout_s: float = 5.0) -> None:
+        self.root = root
+        self.link = link
+        self.robot = robot
+        self.on_frame = on_frame
+        self.snapshots = snapshots
+        self.entries = entries
+        self.frame_period_s = 1.0 / frame_rate_hz
+        self.lockstep = lockstep
+        self.state_timeout_s = state_timeout_s
+        self.ticks = 0
+        self._last_frame_seq = -1
+
+    def _frame_for(self, state: RobotState) -> Frame | None:
+        """The frame that belongs to this state: in lockstep wait for it when one is due."""
+        if self.lockstep:
+            phase = state.stamp_s / self.frame_period_s
+            if abs(phase - round(phase)) < 1e-6:
+                return self.link.wait_frame(state.stamp_s, self.state_timeout_s)
+            return None
+        return self.link.frames.latest()
+
+    def run(self, max_duration_s: float) -> RunOutcome:
+        """Tick until the root finishes or the budget is spent (blocks)."""
+        tree = py_trees.trees.BehaviourTree(self.root)
+        started_wall = time.monotonic()
+        start_stamp: float | None = None
+        last_seq = -1
+        status, reason = "failure", ""
+        state: RobotState | None = None
+        try:
+            while True:
+                state = self.link.wait_state(last_seq, self.state_timeout_s)
+                last_seq = state.seq
+                if start_stamp is None:
+                    start_stamp = state.stamp_s
+                self.robot.begin_tick(state)
+                frame = self._frame_for(state)
+                if frame is not None and frame.seq > self._last_frame_seq:
+                    self._last_frame_seq = frame.seq
+                    self.on_frame(frame, state)
+                tree.tick()
+                self.ticks += 1
+                self.robot.flush()
+                if self.snapshots is not None:
+                    self.snapshots.maybe_publish(self.ticks, state.stamp_s, self.entries())
+                if self.root.status == py_trees.common.Status.SUCCESS:
+                    status, reason = "success", "the tree succeeded"
+                    break
+                if self.root.status == py_trees.common.Status.FAILURE:
+                    failed = [n for n in self.root.iterate() if n.status == py_trees.common.Status.FAILURE]
+                    detail = "; ".join(f"{n.name}: {n.feedback_message}" for n in reversed(failed)
+                                       if n.feedback_message)
+                    status, reason = "failure", detail or "the tree failed"
+                    break
+                if state.stamp_s - start_stamp > max_duration_s:
+                    status, reason = "timeout", f"time budget of {max_duration_s:.0f} s spent"
+                    break
+        except KeyboardInterrupt:
+            status, reason = "interrupted", "interrupted (SIGINT/SIGTERM)"
+        except DeviceError as exc:
+            status, reason = "device_lost", str(exc)
+        finally:
+            self._halt(state)
+        duration = 0.0 if state is None or start_stamp is None else state.stamp_s - start_stamp
+        _log.info("run_finished", status=status, reason=reason, ticks=self.ticks, duration_s=round(duration, 3))
+        return RunOutcome(status, reason, self.ticks, duration, time.monotonic() - started_wall)
+
+    def _halt(self, state: RobotState | None) -> None:
+        """Stop whatever runs (terminate → zero velocity) and send that zero for the next step."""
+        if self.root.status == py_trees.common.Status.RUNNING:
+            self.root.stop(py_trees.common.Status.INVALID)
+        if state is None:
+            return
+        try:
+            nxt = self.link.wait_state(state.seq, min(1.0, self.state_timeout_s))
+        except (DeviceError, KeyboardInterrupt):
+            return
+        self.robot.begin_tick(nxt)
+        self.robot.stop("run ended")
+        self.robot.flush()
+        if self.snapshots is not None:
+            self.snapshots.maybe_publish(self.ticks, nxt.stamp_s, self.entries(), force=True)
+

@@ -1,0 +1,161 @@
+"""One trial, end to end: devices (embedded simulator or networked), models, detectors, tree, loop, summary.
+
+`run_trial` is what `rvc-bt run` calls; everything that can be checked before motion (tree, goal,
+calibration, weights, devices) is checked before the first command.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rvc_bt.control.mpc import MpcSettings, RcmMpc
+from rvc_bt.errors import UsageError
+from rvc_bt.executive.context import Context
+from rvc_bt.executive.device_link import DeviceLink
+from rvc_bt.executive.goal_picker import pick_goal
+from rvc_bt.executive.perception_pipeline import PerceptionPipeline
+from rvc_bt.executive.robot_link import RobotLink
+from rvc_bt.executive.runner import Executive, RunOutcome
+from rvc_bt.executive.snapshot import SnapshotStream
+from rvc_bt.log import bind_trial, get_logger
+from rvc_bt.model.robot_model import RobotModel
+from rvc_bt.perception.calibration import CameraRobotCalibration
+from rvc_bt.perception.contact_ncc import NccContactDetector
+from rvc_bt.perception.tip_tracker import TipTracker
+from rvc_bt.plugins.base import Plugin
+from rvc_bt.transport.session import TransportConfig
+from rvc_bt.tree.load import LoadedTree
+
+_log = get_logger("trial")
+
+
+@dataclass
+class TrialOptions:
+    """What `rvc-bt run` was asked to do."""
+
+    tree: LoadedTree
+    seed: int = 0
+    goal_px: tuple[float, float] | None = None
+    realtime: bool = False
+    transport: TransportConfig | None = None  # None: start the embedded simulator
+    calibration_file: Path | None = None
+    weights_file: Path | None = None
+    max_duration_s: float = 60.0
+    motion: str | None = None
+    latency_steps: int = 1  # the simulated robot applies a command one control step after it arrives
+    sim_args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class TrialResult:
+    outcome: RunOutcome
+    shared: dict[str, Any]
+    metrics: dict[str, Any]
+    trial_id: str
+
+
+def _needs(tree: LoadedTree, what: str) -> bool:
+    return any(isinstance(node, Plugin) and what in node.requires for node in tree.nodes.values())
+
+
+def parse_goal(text: str | None) -> tuple[float, float] | None:
+    """`X,Y` in pixels → (x, y); UsageError naming the flag otherwise."""
+    if text is None:
+        return None
+    try:
+        u, v = (float(part) for part in text.split(","))
+    except ValueError:
+        raise UsageError(f"--goal {text!r}: expected X,Y in pixels, e.g. --goal 400,250") from None
+    if not (np.isfinite(u) and np.isfinite(v)):
+        raise UsageError(f"--goal {text!r}: coordinates must be finite")
+    return u, v
+
+
+def run_trial(options: TrialOptions) -> TrialResult:
+    """Run one trial (blocks until the tree ends); the embedded simulator is stopped in every case."""
+    from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
+
+    trial_id = bind_trial()
+    sim_proc: subprocess.Popen[str] | None = None
+    transport = options.transport
+    embedded = transport is None
+    link: DeviceLink | None = None
+    truth = None
+    try:
+        if embedded:
+            endpoint = free_loopback_endpoint()
+            args = ["--seed", str(options.seed), "--listen", endpoint, *options.sim_args]
+            if options.realtime:
+                args.append("--realtime")
+            if options.motion:
+                args += ["--motion", options.motion]
+            sim_proc = start_simulator(args)
+            transport = TransportConfig(connect=(endpoint,))
+        assert transport is not None
+        link = DeviceLink(transport)
+        if embedded:
+            from rvc_bt.evaluation.run_summary import TruthMonitor
+
+            truth = TruthMonitor(link.session, link.keys)
+        info = link.fetch_info()
+        model = RobotModel(info.description)
+        camera = info.camera
+        if options.calibration_file is not None:
+            calibration = CameraRobotCalibration.load(options.calibration_file, camera.width, camera.height,
+                                                      camera.px_per_mm)
+        else:
+            calibration = CameraRobotCalibration.prior(camera.width, camera.height, camera.px_per_mm)
+        puncture_detector = None
+        if _needs(options.tree, "puncture_detector"):
+            from rvc_bt.puncture.detector import PunctureDetector
+
+            puncture_detector = PunctureDetector(options.weights_file)
+        robot = RobotLink(link.commands, model.nq)
+        mpc = RcmMpc(model, MpcSettings(latency_steps=options.latency_steps))
+        context = Context(robot=robot, model=model, mpc=mpc, camera=camera, calibration=calibration,
+                          tracker=TipTracker(), contact_detector=NccContactDetector(),
+                          puncture_detector=puncture_detector, goal_px=options.goal_px,
+                          latest_goal=link.goals.latest)
+        for node in options.tree.root.iterate():
+            node.setup(context=context)
+        pipeline = PerceptionPipeline(context)
+        first = link.wait_state(-1, 20.0)
+        frame = link.wait_frame(first.stamp_s, 20.0)
+        if frame is not None:
+            pipeline(frame, first)
+        if context.goal_px is not None:
+            u, v = context.goal_px
+            if not (0 <= u < camera.width and 0 <= v < camera.height):
+                raise UsageError(f"--goal {u:g},{v:g}: off the {camera.width}x{camera.height} image")
+        elif embedded and frame is not None:
+            tip = context.perception.tip
+            if tip is None or tip.uv_px is None:
+                raise UsageError("no goal given and the needle tip is not visible in the first frame")
+            context.goal_px = pick_goal(frame.image, tip.uv_px)
+            _log.info("goal_chosen", goal_px=[round(c, 1) for c in context.goal_px], source="vein picker")
+        snapshots = SnapshotStream(options.tree.root, link.publish_snapshot, trial_id, options.tree.name)
+        executive = Executive(options.tree.root, link, robot, pipeline, snapshots, context.entries,
+                              frame_rate_hz=camera.frame_rate_hz, lockstep=not options.realtime)
+        outcome = executive.run(options.max_duration_s)
+        metrics: dict[str, Any] = {}
+        if truth is not None:
+            from rvc_bt.evaluation.run_summary import summarize_run
+
+            if robot.state is not None:
+                link.states.wait_for(lambda s: s.seq >= robot.state.seq, 0.5)  # type: ignore[union-attr]
+            metrics = summarize_run(truth, context.shared, camera.px_per_mm)
+        return TrialResult(outcome, dict(context.shared), metrics, trial_id)
+    finally:
+        if truth is not None:
+            truth.close()
+        if link is not None:
+            with contextlib.suppress(Exception):
+                link.close()
+        if sim_proc is not None:
+            stop_simulator(sim_proc)

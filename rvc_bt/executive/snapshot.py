@@ -1,0 +1,78 @@
+"""Tree snapshots for viewers (`rvc/bt/snapshot`): every node's id, name, type, status, feedback, parent,
+children, plus the context entries the nodes touch — on every change, and as a periodic heartbeat.
+
+Modelled on py_trees_ros's snapshot stream; `rvc-bt watch` and the console render these.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import py_trees
+
+from rvc_bt.plugins.base import Condition, Skill
+
+SNAPSHOT_VERSION = 1
+
+
+def _kind(node: py_trees.behaviour.Behaviour) -> str:
+    if isinstance(node, Skill):
+        return "skill"
+    if isinstance(node, Condition):
+        return "condition"
+    if isinstance(node, py_trees.decorators.Decorator):
+        return "decorator"
+    if isinstance(node, py_trees.composites.Composite):
+        return "composite"
+    return "behaviour"
+
+
+def describe_tree(root: py_trees.behaviour.Behaviour) -> list[dict[str, Any]]:
+    """One record per node, parents before children."""
+    nodes = []
+    for node in root.iterate():
+        nodes.append({
+            "id": str(node.id),
+            "name": node.name,
+            "type": type(node).__name__,
+            "kind": _kind(node),
+            "status": node.status.value,
+            "message": node.feedback_message,
+            "parent": str(node.parent.id) if node.parent is not None else None,
+            "children": [str(c.id) for c in node.children],
+        })
+    return list(reversed(nodes))  # py_trees iterates children first
+
+
+class SnapshotStream:
+    """Builds snapshots and decides when to publish: on any status/message change, else every heartbeat."""
+
+    def __init__(self, root: py_trees.behaviour.Behaviour, publish: Callable[[dict[str, Any]], None],
+                 trial_id: str, tree_name: str, heartbeat_s: float = 1.0) -> None:
+        self.root = root
+        self._publish = publish
+        self.trial_id = trial_id
+        self.tree_name = tree_name
+        self.heartbeat_s = heartbeat_s
+        self._last_signature: tuple[tuple[str, str, str], ...] | None = None
+        self._last_sent_wall = 0.0
+        self.sent = 0
+
+    def snapshot(self, tick: int, stamp_s: float, entries: dict[str, Any], changed: bool) -> dict[str, Any]:
+        return {"version": SNAPSHOT_VERSION, "trial_id": self.trial_id, "tree": self.tree_name, "tick": tick,
+                "stamp_s": stamp_s, "changed": changed, "nodes": describe_tree(self.root), "entries": entries}
+
+    def maybe_publish(self, tick: int, stamp_s: float, entries: dict[str, Any], force: bool = False) -> bool:
+        """Publish when the tree changed or the heartbeat is due; returns whether it published."""
+        signature = tuple((str(n.id), n.status.value, n.feedback_message) for n in self.root.iterate())
+        changed = signature != self._last_signature
+        now = time.monotonic()
+        if not (force or changed or now - self._last_sent_wall >= self.heartbeat_s):
+            return False
+        self._publish(self.snapshot(tick, stamp_s, entries, changed))
+        self._last_signature = signature
+        self._last_sent_wall = now
+        self.sent += 1
+        return True
