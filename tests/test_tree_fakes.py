@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from py_trees.common import Status
 from pydantic import Field
@@ -42,7 +42,7 @@ class MoveParams(PluginParams):
 class Move(Skill):
     """Runs `ticks` ticks, then SUCCESS or FAILURE; remembers every terminate status."""
 
-    Params = MoveParams
+    Params: ClassVar[type[PluginParams]] = MoveParams
 
     def __init__(self, name: str, params: PluginParams | None = None) -> None:
         super().__init__(name, params)
@@ -68,7 +68,7 @@ class Move(Skill):
 class Stay(Move):
     """Never finishes by itself."""
 
-    Params = NoParams
+    Params: ClassVar[type[PluginParams]] = NoParams
 
     def step(self) -> Status:
         self.count += 1

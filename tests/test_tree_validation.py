@@ -82,7 +82,7 @@ def test_good_tree_loads_with_include_params_substituted() -> None:
     assert tree.name == "demo"
     insert = tree.nodes["insert"]  # the include's name: replaces the included root's name
     assert [c.name for c in insert.children] == ["insert_move", "retract_anyway"]
-    params = tree.nodes["insert_move"].params
+    params = tree.nodes["insert_move"].params  # type: ignore[attr-defined]
     assert isinstance(params, MoveParams)
     assert params.speed_mm_s == pytest.approx(0.05)  # from the include site
     assert params.distance_mm == pytest.approx(0.2)  # the included file's default

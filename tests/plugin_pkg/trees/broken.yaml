@@ -1,0 +1,5 @@
+version: 1
+root:
+  guard: g
+  while: [{condition: Broken}]
+  child: {skill: CountTicks}

@@ -1,0 +1,79 @@
+"""`rvc-bt validate`, `rvc-bt show` and `rvc-bt plugins` in-process, with the test plug-ins registered."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from test_tree_fakes import registry
+
+from rvc_bt.cli import main
+from rvc_bt.tree.registry import Registry
+
+TREES = Path(__file__).parent / "trees"
+
+
+@pytest.fixture(autouse=True)
+def _fake_plugins(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(Registry, "discover", classmethod(lambda cls: registry()))
+
+
+def test_validate_ok_and_invalid_exit_codes(capsys: pytest.CaptureFixture[str]) -> None:
+    good = TREES / "good.yaml"
+    assert main(["validate", str(good)]) == 0
+    assert capsys.readouterr().out == f"{good}: ok\n"
+    bad = TREES / "bad" / "unknown_skill.yaml"
+    assert main(["validate", str(good), str(bad)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out.splitlines() == [
+        f"{good}: ok", f"{bad}:6:14: root.children[0].skill: unknown skill 'Mvoe'; did you mean 'Move'?"]
+    assert "1 of 2 tree file(s) invalid" in captured.err
+
+
+def test_validate_with_set(capsys: pytest.CaptureFixture[str]) -> None:
+    good = TREES / "good.yaml"
+    assert main(["validate", str(good), "--set", "lower_timeout.duration_s=30"]) == 0
+    assert main(["validate", str(good), "--set", "lower_timeout.duration_s=-1"]) == 2
+    assert "root.children[2].duration_s: -1 must be above 0.0" in capsys.readouterr().out
+
+
+def test_show_prints_the_unicode_tree_and_writes_dot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    dot = tmp_path / "tree.dot"
+    assert main(["show", str(TREES / "good.yaml"), "--table", "--dot", str(dot)]) == 0
+    out = capsys.readouterr().out
+    assert "{-} demo" in out and "--> navigate" in out and "/_/ watch" in out
+    assert "lower_timeout" in out and "duration_s=20.0" in out  # the table
+    text = dot.read_text()
+    assert text.startswith("digraph")
+    assert all(name in text for name in ("navigate_safely", "frame_fresh", "insert_move", "watch"))
+
+
+def test_show_svg_needs_graphviz(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    svg = tmp_path / "tree.svg"
+    code = main(["show", str(TREES / "good.yaml"), "--svg", str(svg)])
+    if shutil.which("dot") is None:
+        assert code == 2
+        assert "apt-get install graphviz" in capsys.readouterr().err
+        assert not svg.exists()
+    else:
+        assert code == 0
+        assert "<svg" in svg.read_text()
+
+
+def test_show_of_an_invalid_tree_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["show", str(TREES / "bad" / "version.yaml")]) == 2
+    assert "version.yaml:1:10: version: unsupported tree format version 2" in capsys.readouterr().err
+
+
+def test_plugins_json_lists_schemas(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plugins", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    move = next(s for s in data["skills"] if s["name"] == "Move")
+    speed = next(p for p in move["params"] if p["name"] == "speed_mm_s")
+    assert speed == {"name": "speed_mm_s", "type": "float", "required": False, "unit": "mm/s", "default": 0.1,
+                     "min_exclusive": 0.0, "max": 2.0, "description": "tip speed"}
+    flag = next(c for c in data["conditions"] if c["name"] == "Flag")
+    assert flag["params"][0]["required"] is True and "default" not in flag["params"][0]
+    assert data["broken"] == []
