@@ -41,9 +41,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.tree}: no such tree file")
     tree = load_tree(args.tree, args.overrides)  # TreeError (exit 2) before anything moves
     goal = parse_goal(args.goal)
-    networked = bool(args.connect or args.listen or args.zenoh_config)
+    networked = bool(args.connect or args.zenoh_config)
     transport = TransportConfig.from_args(args) if networked else None
     options = TrialOptions(tree=tree, seed=args.seed, goal_px=goal, realtime=args.realtime, transport=transport,
+                           listen=tuple(args.listen), ns=args.ns,
                            calibration_file=args.calibration, weights_file=args.weights,
                            max_duration_s=args.max_duration, motion=args.motion)
     result = run_trial(options)

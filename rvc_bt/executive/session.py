@@ -44,6 +44,8 @@ class TrialOptions:
     goal_px: tuple[float, float] | None = None
     realtime: bool = False
     transport: TransportConfig | None = None  # None: start the embedded simulator
+    listen: tuple[str, ...] = ()  # embedded mode: where viewers (watch, console) can connect
+    ns: str = "rvc"
     calibration_file: Path | None = None
     weights_file: Path | None = None
     max_duration_s: float = 60.0
@@ -90,13 +92,13 @@ def run_trial(options: TrialOptions) -> TrialResult:
     try:
         if embedded:
             endpoint = free_loopback_endpoint()
-            args = ["--seed", str(options.seed), "--listen", endpoint, *options.sim_args]
+            args = ["--seed", str(options.seed), "--listen", endpoint, "--ns", options.ns, *options.sim_args]
             if options.realtime:
                 args.append("--realtime")
             if options.motion:
                 args += ["--motion", options.motion]
             sim_proc = start_simulator(args)
-            transport = TransportConfig(connect=(endpoint,))
+            transport = TransportConfig(connect=(endpoint,), listen=options.listen, ns=options.ns)
         assert transport is not None
         link = DeviceLink(transport)
         if embedded:

@@ -1,0 +1,66 @@
+"""`rvc-bt watch`: show the live tree of any trial on the Zenoh network in the terminal.
+
+It subscribes to the snapshot key and redraws on every snapshot; a new trial (another trial id) simply
+replaces the old one, so it keeps working across restarts. Ctrl-C quits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+
+from rvc_bt.executive.snapshot_view import render_snapshot
+from rvc_bt.transport.bus import TypedSubscriber
+from rvc_bt.transport.codec import JsonMessage
+from rvc_bt.transport.keys import Keys
+from rvc_bt.transport.session import TransportConfig, add_transport_arguments, open_session
+
+NAME = "watch"
+HELP = "show the live tree of a running trial in the terminal"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_transport_arguments(parser)
+    parser.add_argument("--once", action="store_true", help="print the first snapshot and exit")
+    parser.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds (0: never)")
+    parser.add_argument("--plain", action="store_true", help="no colours, no screen clearing (for logs)")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = TransportConfig.from_args(args)
+    session = open_session(config)
+    arrived = threading.Event()
+    latest: list[JsonMessage] = []
+
+    def on_snapshot(message: JsonMessage) -> None:
+        if message.kind == "snapshot":
+            latest[:] = [message]
+            arrived.set()
+
+    sub = TypedSubscriber(session, Keys(config.ns).bt_snapshot, JsonMessage, on_snapshot)
+    interactive = sys.stdout.isatty() and not args.plain
+    deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
+    shown = 0
+    try:
+        while deadline is None or time.monotonic() < deadline:
+            if not arrived.wait(0.2):
+                continue
+            arrived.clear()
+            text = render_snapshot(latest[0].data, colour=interactive)
+            if interactive:
+                sys.stdout.write("\x1b[2J\x1b[H")
+            sys.stdout.write(text + "\n")
+            if not interactive:
+                sys.stdout.write("\n")
+            sys.stdout.flush()
+            shown += 1
+            if args.once:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.close()
+        session.close()
+    return 0 if shown else 1

@@ -1,0 +1,64 @@
+"""End to end: `rvc-bt run` starts the simulator as a child process and drives it in lockstep over Zenoh;
+`rvc-bt watch` in another process shows the live tree from the snapshots."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from zenoh_util import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rvc(*args: str) -> list[str]:
+    return [sys.executable, "-m", "rvc_bt.cli", "--log-format", "json", "--log-level", "warning", *args]
+
+
+def test_navigation_tree_runs_end_to_end_in_lockstep(tmp_path: Path) -> None:
+    out = tmp_path / "run.json"
+    proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "21", "--json", str(out)),
+                          capture_output=True, text=True, timeout=240, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads(out.read_text())
+    assert summary["outcome"] == "success"
+    assert summary["xy_error_um"] is not None and summary["xy_error_um"] <= 15.0
+    assert summary["rcm_error_max_um"] <= 10.0
+    assert summary["tissue_damage"] is False and summary["double_puncture"] is False
+    assert 0 < summary["duration_s"] <= 20.0
+
+
+def test_watch_shows_the_live_tree_of_a_running_trial(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run = subprocess.Popen(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "22", "--listen", endpoint),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        watch = subprocess.run(_rvc("watch", "--connect", endpoint, "--once", "--plain", "--timeout", "120"),
+                               capture_output=True, text=True, timeout=180, cwd=ROOT)
+        assert watch.returncode == 0, watch.stderr
+        text = watch.stdout
+        assert "navigate_only" in text
+        assert "navigate_safely [Guard]" in text
+        assert "navigate [Navigate]" in text
+    finally:
+        try:
+            run.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            run.wait()
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--goal", "2000,10"], "off the 640x480 image"),
+    (["--goal", "abc"], "expected X,Y"),
+    (["--set", "navigate.speed_mm_s=99"], "speed_mm_s"),
+    (["--set", "navigat.speed_mm_s=1"], "did you mean"),
+], ids=["goal-off-image", "goal-malformed", "param-out-of-range", "unknown-node"])
+def test_bad_input_is_refused_before_anything_moves(args: list[str], words: str) -> None:
+    proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "1", *args),
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert words in proc.stderr
