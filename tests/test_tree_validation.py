@@ -103,10 +103,13 @@ def test_included_file_error_names_the_included_file(tmp_path: Path) -> None:
 
 def test_set_overrides_a_param_and_a_decorator_field() -> None:
     tree = load_tree(TREES / "good.yaml", ["navigate.speed_mm_s=1.5", "lower_timeout.duration_s=30",
-                                           "insert_move.ticks=7"], registry())
+                                           "insert_move.ticks=7", "lower.ticks=2", "watch.policy=success_on_all",
+                                           "watch.selected=null"], registry())
     assert tree.nodes["navigate"].params.speed_mm_s == pytest.approx(1.5)  # type: ignore[attr-defined]
     assert tree.nodes["lower_timeout"].duration == pytest.approx(30.0)  # type: ignore[attr-defined]
     assert tree.nodes["insert_move"].params.ticks == 7  # type: ignore[attr-defined]
+    assert tree.nodes["lower"].params.ticks == 2  # type: ignore[attr-defined]
+    assert tree.spec("watch").fields.policy == "success_on_all"  # type: ignore[union-attr]
 
 
 @pytest.mark.parametrize(("override", "words"), [
