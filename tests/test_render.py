@@ -289,13 +289,14 @@ def test_needle_pointing_straight_down_draws_a_spot(renderer: MicroscopeRenderer
 
 
 def test_render_is_fast(renderer: MicroscopeRenderer) -> None:
-    """Median render time; the budget is 3 ms on an idle machine, asserted loosely for shared CI cores."""
+    """Render time: the budget is a 3 ms median on an idle machine; asserted loosely for shared CI cores."""
     states = [needle_at(TIP - np.array([0.0, 0.0, 1.5e-3 * k / 60])) for k in range(60)]
     times = []
     for k in range(120):
         t0 = time.perf_counter()
         renderer.render(states[k % 60], k, np.array([3e-6 * np.sin(k / 9), 0.0, 0.0]))
         times.append(time.perf_counter() - t0)
-    median_ms = float(np.median(times)) * 1e3
-    print(f"render median {median_ms:.2f} ms")
-    assert median_ms < 8.0
+    median_ms, p20_ms = float(np.median(times)) * 1e3, float(np.percentile(times, 20)) * 1e3
+    print(f"render median {median_ms:.2f} ms, p20 {p20_ms:.2f} ms")
+    # The 20th percentile tracks the render's own cost even when other jobs share the cores.
+    assert p20_ms < 5.0
