@@ -3,6 +3,11 @@
 # Format: docs/trees.md. Run: rvc-bt run trees/cannulation.yaml [--seed N] [--goal X,Y]
 version: 1
 name: cannulation
+params:                        # protocol knobs; variants include this file with other values
+  navigate_height_mm: 0.4      # navigate this far above the nominal retina, then lower
+  lower_speed_mm_s: 0.1
+  insert_speed_mm_s: 0.1
+  hold_s: 2.0                  # infusion time
 root:
   sequence: cannulation
   memory: true
@@ -18,7 +23,7 @@ root:
       child:
         skill: Navigate
         name: navigate
-        params: {height_mm: 0.4, speed_mm_s: 1.0, tolerance_px: 0.3}
+        params: {height_mm: "${navigate_height_mm}", speed_mm_s: 1.0, tolerance_px: 0.3}
 
     - guard: lower_safely
       while:
@@ -28,7 +33,7 @@ root:
       child:
         skill: LowerUntilContact
         name: lower
-        params: {speed_mm_s: 0.1, max_travel_mm: 0.6}
+        params: {speed_mm_s: "${lower_speed_mm_s}", max_travel_mm: 0.6}
 
     - guard: insert_safely
       while:
@@ -39,7 +44,7 @@ root:
       child:
         skill: InsertUntilPuncture
         name: insert
-        params: {speed_mm_s: 0.1, max_depth_um: 300}
+        params: {speed_mm_s: "${insert_speed_mm_s}", max_depth_um: 300}
 
     - guard: hold_safely
       while:
@@ -47,7 +52,7 @@ root:
       child:
         skill: Hold
         name: infuse
-        params: {duration_s: 2.0}
+        params: {duration_s: "${hold_s}"}
 
     - guard: retract_safely
       while:
