@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.errors import UsageError
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments
 
@@ -19,8 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="simulator seed (eye, veins, noise)")
     parser.add_argument("--goal", help="goal pixel X,Y; default: a vein near the tip, found in the first frame")
     parser.add_argument("--realtime", action="store_true", help="wall-clock time instead of lockstep")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE",
-                        help="override a node parameter (repeatable)")
+    add_set_argument(parser)
     parser.add_argument("--calibration", type=Path, help="camera-robot calibration file (rvc-bt calibrate)")
     parser.add_argument("--weights", type=Path, help="puncture CNN weights (default: the shipped ones)")
     parser.add_argument("--motion", help="embedded simulator only: eye motion AMPLITUDE_UM,FREQ_HZ")

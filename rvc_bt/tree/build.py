@@ -15,6 +15,7 @@ from py_trees.behaviour import Behaviour
 from py_trees.common import OneShotPolicy, ParallelPolicy
 
 from rvc_bt.errors import TreeError
+from rvc_bt.tree.clock_timeout import ClockTimeout
 from rvc_bt.tree.guard import ConditionEternalGuard, Guard
 from rvc_bt.tree.registry import Registry
 from rvc_bt.tree.spec import (
@@ -78,7 +79,7 @@ def _build_one(spec: NodeSpec, registry: Registry, nodes: dict[str, Behaviour]) 
     (child,) = children
     if spec.kind == "timeout":
         assert isinstance(f, TimeoutFields)
-        return decorators.Timeout(name=spec.name, child=child, duration=f.duration_s)
+        return ClockTimeout(name=spec.name, child=child, duration_s=f.duration_s)
     if spec.kind == "retry":
         assert isinstance(f, RetryFields)
         return decorators.Retry(name=spec.name, child=child, num_failures=f.num_failures)
