@@ -16,4 +16,4 @@ root:
       child:
         skill: Navigate
         name: navigate
-        params: {height_mm: 0.4, speed_mm_s: 1.0, tolerance_px: 0.3}
+        params: {height_mm: 0.25, speed_mm_s: 1.0, tolerance_px: 0.3}
