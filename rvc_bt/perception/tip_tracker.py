@@ -1,0 +1,283 @@
+"""Needle-tip localization with sub-pixel precision, tracked between frames, with a confidence.
+
+`TipTracker.update(image, prior)` searches a window around a prior — the robot's kinematic tip mapped
+through the calibration, else the last estimate — and falls back to a whole-frame search to re-acquire.
+Within the window it straightens a strip along the needle axis, fits the ridge's centre line across the
+needle, and finds where the ridge falls to half its height along it: that crossing (plus a fixed,
+measured offset for the taper) is the tip. "Not visible" is a state with a confidence, never an exception.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from rvc_bt.perception.needle_image import FloatImage, needle_channel, sample_strip
+
+TipState = Literal["tracking", "acquired", "lost"]
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TipPrior:
+    """Where the tip should be (px) and which way the tip segment points in the image (unit, elbow → tip)."""
+
+    uv_px: tuple[float, float]
+    axis_uv: tuple[float, float] = (1.0, 0.0)
+
+
+@dataclass(frozen=True)
+class TipEstimate:
+    """One frame's answer: the tip pixel (u, v), the image axis, a confidence in [0, 1] and the state."""
+
+    uv_px: tuple[float, float] | None
+    axis_uv: tuple[float, float] | None
+    confidence: float
+    state: TipState
+    contrast: float = 0.0  # ridge height over the background, grey levels
+
+    @property
+    def visible(self) -> bool:
+        return self.uv_px is not None
+
+
+@dataclass(frozen=True)
+class TipTrackerSettings:
+    """Search geometry (px), the detection threshold (contrast over noise) and the taper offset (px)."""
+
+    back_px: int = 48  # strip length behind the prior
+    ahead_px: int = 32  # and ahead of it
+    half_width_px: int = 9  # strip half width across the needle
+    level_fraction: float = 0.5  # crossing height, fraction of the ridge height
+    tip_offset_px: float = 0.0  # added along the axis to the crossing (taper and blur bias)
+    min_contrast_to_noise: float = 4.0
+    max_jump_px: float = 25.0  # an estimate farther than this from the prior is refused
+
+
+class TipTracker:
+    """Stateful tracker of one needle tip; `update` per frame (blocks ~0.3 ms, pure CPU)."""
+
+    def __init__(self, settings: TipTrackerSettings | None = None) -> None:
+        self.settings = settings or TipTrackerSettings()
+        self.last: TipEstimate | None = None
+        s = self.settings
+        self._s = np.arange(-s.back_px, s.ahead_px + 1, dtype=np.float32)
+        self._t = np.arange(-s.half_width_px, s.half_width_px + 1, dtype=np.float32)
+
+    def reset(self) -> None:
+        """Forget the track (the next update searches from its prior or the whole frame)."""
+        self.last = None
+
+    def update(self, image_bgr: NDArray[np.uint8], prior: TipPrior | None = None) -> TipEstimate:
+        """Localize the tip in one frame; the prior (kinematics through calibration) wins over the track."""
+        channel = image_bgr if image_bgr.ndim == 2 else image_bgr[:, :, 0]  # a view; crops copy it
+        if prior is None and self.last is not None and self.last.uv_px is not None:
+            prior = TipPrior(self.last.uv_px, self.last.axis_uv or (1.0, 0.0))
+        estimate = None
+        if prior is not None:
+            estimate = self._refine(channel, prior, "tracking")
+        if estimate is None:
+            found = self._acquire(channel, prior)
+            if found is not None:
+                estimate = self._refine(channel, found, "acquired")
+        if estimate is None:
+            estimate = TipEstimate(None, None, 0.0, "lost")
+        self.last = estimate
+        return estimate
+
+    # --- helpers ----------------------------------------------------------------------------------------
+
+    def _refine(self, channel: NDArray[np.uint8], prior: TipPrior, state: TipState) -> TipEstimate | None:
+        s = self.settings
+        axis = np.asarray(prior.axis_uv, dtype=np.float64)
+        norm = float(np.hypot(*axis))
+        if not (math.isfinite(norm) and norm > 1e-9) or not all(math.isfinite(c) for c in prior.uv_px):
+            return None
+        axis = axis / norm
+        reach = s.back_px + s.half_width_px + 2
+        u0, v0 = prior.uv_px
+        h, w = channel.shape
+        x0, y0 = max(int(u0) - reach, 0), max(int(v0) - reach, 0)
+        x1, y1 = min(int(u0) + reach + 1, w), min(int(v0) + reach + 1, h)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        roi = np.ascontiguousarray(channel[y0:y1, x0:x1], dtype=np.float32)
+        origin = np.array([u0 - x0, v0 - y0])
+        # Two passes: the first straightens along the prior axis, the second along the fitted centre line.
+        crossing = None
+        for _ in range(2):
+            strip = sample_strip(roi, origin, axis, self._s, self._t)
+            fit = self._centre_line(strip)
+            if fit is None:
+                return None
+            offset_px, slope = fit
+            normal = np.array([-axis[1], axis[0]])
+            origin = origin + offset_px * normal
+            axis = axis + slope * normal
+            axis /= np.linalg.norm(axis)
+        strip = sample_strip(roi, origin, axis, self._s, np.array([-1.0, 0.0, 1.0], np.float32))
+        ridge = strip.mean(axis=0)
+        wide = sample_strip(roi, origin, axis, self._s, self._t)
+        edge = np.concatenate([wide[:3], wide[-3:]], axis=0)
+        background = np.median(edge, axis=0)
+        noise = float(1.4826 * np.median(np.abs(edge - background[None, :]))) + 0.5
+        height = ridge - background
+        found = _half_crossing(height, s.back_px, s.level_fraction)
+        if found is not None:  # again with the body window behind the first crossing, not the prior
+            found = _half_crossing(height, int(round(found[0])), s.level_fraction)
+        if found is None:
+            return None
+        crossing, contrast = found
+        crossing = _fit_edge(height, crossing)
+        if contrast < s.min_contrast_to_noise * noise:
+            return None
+        along = float(self._s[0]) + crossing + s.tip_offset_px
+        tip = origin + along * axis + np.array([x0, y0])
+        if float(np.hypot(tip[0] - u0, tip[1] - v0)) > s.max_jump_px:
+            return None
+        confidence = float(1.0 - math.exp(-contrast / (s.min_contrast_to_noise * noise)))
+        return TipEstimate((float(tip[0]), float(tip[1])), (float(axis[0]), float(axis[1])), confidence, state,
+                           contrast)
+
+    def _centre_line(self, strip: FloatImage) -> tuple[float, float] | None:
+        """(offset across the needle at s = 0, slope ds/dt) of the ridge's centre line behind the prior."""
+        s = self.settings
+        back = strip[:, 4:s.back_px - 6]  # columns well behind the prior: the needle body
+        if back.shape[1] < 6:
+            return None
+        rows = np.argmax(back, axis=0)
+        inner = (rows > 0) & (rows < back.shape[0] - 1)
+        if inner.sum() < 6:
+            return None
+        cols = np.nonzero(inner)[0]
+        r = rows[cols]
+        left, centre, right = back[r - 1, cols], back[r, cols], back[r + 1, cols]
+        denom = left - 2.0 * centre + right
+        sub = np.where(np.abs(denom) > 1e-6, 0.5 * (left - right) / np.where(denom == 0, 1, denom), 0.0)
+        t_vals = r + np.clip(sub, -0.5, 0.5) - s.half_width_px
+        s_vals = cols + 4 - s.back_px
+        slope, offset = np.polyfit(s_vals.astype(np.float64), t_vals.astype(np.float64), 1)
+        if not (math.isfinite(slope) and math.isfinite(offset)) or abs(offset) > s.half_width_px:
+            return None
+        return float(offset), float(slope)
+
+    def _acquire(self, channel: NDArray[np.uint8], prior: TipPrior | None) -> TipPrior | None:
+        """Whole-frame search: the brightest elongated blob of the needle channel, its far end along the axis."""
+        small = needle_channel(np.asarray(cv2.resize(np.ascontiguousarray(channel), None, fx=0.25, fy=0.25,
+                                                     interpolation=cv2.INTER_AREA), dtype=np.uint8))
+        mean, std = cv2.meanStdDev(small)
+        thresh = float(mean[0][0] + 2.5 * std[0][0])
+        mask = (small > thresh).astype(np.uint8)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if count < 2:
+            return None
+        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        if stats[best, cv2.CC_STAT_AREA] < 8:
+            return None
+        ys, xs = np.nonzero(labels == best)
+        pts = np.column_stack([xs, ys]).astype(np.float64) * 4.0 + 1.5
+        if prior is not None:
+            axis = np.asarray(prior.axis_uv, np.float64)
+        else:
+            centred = pts - pts.mean(axis=0)
+            axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+            if axis[0] < 0:  # the needle enters from the image's left (-X): its tip points right
+                axis = -axis
+        axis = axis / max(float(np.linalg.norm(axis)), 1e-9)
+        end = pts[int(np.argmax(pts @ axis))]
+        return TipPrior((float(end[0]), float(end[1])), (float(axis[0]), float(axis[1])))
+
+
+_SIGMAS_PX = np.array([0.5, 0.7, 0.9, 1.2, 1.5, 1.9, 2.4, 3.0, 3.7, 4.5, 5.5, 7.0])
+_COARSE_SHIFTS_PX = np.arange(-4.0, 4.01, 0.5)
+_FINE_SHIFTS_PX = np.arange(-0.5, 0.51, 0.125)
+
+
+def _fit_edge(height: NDArray[np.float32], crossing: float) -> float:
+    """Refine the tip index by fitting a blurred end of a tapering ridge around a first crossing.
+
+    Model: h(s) = c + (a + b·(s − s0))·Φ((s0 − s)/σ), least squares for (a, b, c) on a grid of (s0, σ) —
+    coarse, then fine around the best — and a parabola through the best s0 and its neighbours. Falls back
+    to the crossing when the fit is degenerate (no positive ridge).
+    """
+    n = height.shape[0]
+    lo, hi = max(int(crossing) - 20, 0), min(int(crossing) + 13, n)
+    if hi - lo < 12:
+        return crossing
+    s = np.arange(lo, hi, dtype=np.float64)
+    y = height[lo:hi].astype(np.float64)
+    resid, amp = _edge_residuals(s, y, crossing + _COARSE_SHIFTS_PX, _SIGMAS_PX)
+    k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
+    if amp[k, j] <= 0:
+        return crossing
+    centre = crossing + float(_COARSE_SHIFTS_PX[k])
+    sigmas = _SIGMAS_PX[max(j - 1, 0):j + 2]
+    shifts = centre + _FINE_SHIFTS_PX
+    resid, amp = _edge_residuals(s, y, shifts, sigmas)
+    k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
+    best = float(shifts[k])
+    if 0 < k < len(shifts) - 1:
+        left, mid, right = resid[k - 1, j], resid[k, j], resid[k + 1, j]
+        denom = left - 2.0 * mid + right
+        if denom > 0:
+            step_px = float(_FINE_SHIFTS_PX[1] - _FINE_SHIFTS_PX[0])
+            best += float(np.clip(0.5 * (left - right) / denom, -0.5, 0.5)) * step_px
+    return best
+
+
+def _edge_residuals(s: Array, y: Array, s0: Array, sigmas: Array) -> tuple[Array, Array]:
+    """Residual sum of squares and ridge amplitude a of the edge model for every (s0, σ) pair."""
+    z = (s0[:, None, None] - s[None, None, :]) / sigmas[None, :, None]  # (K, S, N)
+    phi = 0.5 * (1.0 + _erf(z * (1.0 / math.sqrt(2.0))))
+    ramp = (s[None, None, :] - s0[:, None, None]) * phi
+    n = float(s.shape[0])
+    g00, g01, g02 = (phi * phi).sum(-1), (phi * ramp).sum(-1), phi.sum(-1)
+    g11, g12 = (ramp * ramp).sum(-1), ramp.sum(-1)
+    gram = np.empty(g00.shape + (3, 3))
+    gram[..., 0, 0], gram[..., 0, 1], gram[..., 0, 2] = g00, g01, g02
+    gram[..., 1, 0], gram[..., 1, 1], gram[..., 1, 2] = g01, g11, g12
+    gram[..., 2, 0], gram[..., 2, 1], gram[..., 2, 2] = g02, g12, n
+    gram += 1e-9 * np.eye(3)
+    rhs = np.stack([phi @ y, ramp @ y, np.full(g00.shape, y.sum())], axis=-1)
+    coef = np.linalg.solve(gram, rhs[..., None])[..., 0]
+    resid = float(y @ y) - np.sum(coef * rhs, axis=-1)
+    return resid, coef[..., 0]
+
+
+def _erf(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Vectorized error function (Abramowitz–Stegun 7.1.26, |error| < 1.5e-7)."""
+    sign = np.sign(x)
+    a = np.abs(x)
+    t = 1.0 / (1.0 + 0.3275911 * a)
+    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
+    return np.asarray(sign * (1.0 - poly * np.exp(-a * a)), dtype=np.float64)
+
+
+def _half_crossing(height: NDArray[np.float32], prior_index: int, fraction: float) -> tuple[float, float] | None:
+    """Sub-pixel index where the ridge height first falls below `fraction` of its body level; and that level.
+
+    The body level is the median height 10–30 samples behind the crossing's first guess (the prior).
+    """
+    n = height.shape[0]
+    body = height[max(prior_index - 30, 0):max(prior_index - 8, 1)]
+    if body.size < 5:
+        return None
+    level = float(np.median(body))
+    if level <= 0:
+        return None
+    thresh = fraction * level
+    start = max(prior_index - 10, 0)
+    below = np.nonzero(height[start:] < thresh)[0]
+    if below.size == 0:
+        return None
+    i = start + int(below[0])
+    if i == 0 or i >= n:
+        return None
+    a, b = float(height[i - 1]), float(height[i])
+    frac = (a - thresh) / (a - b) if a != b else 0.0
+    return (i - 1) + frac, level
