@@ -4,8 +4,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -62,3 +64,27 @@ def test_bad_input_is_refused_before_anything_moves(args: list[str], words: str)
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert words in proc.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_halts_the_trial_and_exits_non_zero(tmp_path: Path, sig: int) -> None:
+    out = tmp_path / "run.json"
+    cmd = _rvc("run", str(ROOT / "tests/run_trees/navigate_then_hold.yaml"), "--seed", "23", "--json", str(out))
+    cmd[cmd.index("warning")] = "info"
+    run = subprocess.Popen(cmd,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and "goal_chosen" not in (line := run.stderr.readline()):
+            assert line or run.poll() is None, "run ended before it started moving"
+        time.sleep(1.0)
+        run.send_signal(sig)
+        stdout, _ = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 1
+    assert "interrupted" in stdout
+    summary = json.loads(out.read_text())
+    assert summary["status"] == "interrupted" and summary["outcome"] == "failure"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +34,19 @@ def _fmt(value: Any, unit: str) -> str:
     return "—" if value is None else f"{value:.1f} {unit}"
 
 
+def _sigterm_as_interrupt() -> None:
+    """SIGTERM ends a trial like Ctrl-C: the running skill is halted and zero velocity goes out."""
+
+    def handler(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def run(args: argparse.Namespace) -> int:
     from rvc_bt.executive.session import TrialOptions, parse_goal, run_trial
+
+    _sigterm_as_interrupt()
     from rvc_bt.tree.load import load_tree
 
     if not args.tree.is_file():
