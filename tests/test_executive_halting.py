@@ -113,3 +113,42 @@ def test_setup_without_what_a_skill_requires_fails_loudly() -> None:
         node.setup(context=FakeContext(RobotLink(CapturingPublisher(), 5)))  # type: ignore[arg-type]
     with pytest.raises(DeviceError, match="no context"):
         node.setup()
+
+
+class Faulty(Skill):
+    def start(self) -> None:
+        self.ticks = 0
+
+    def step(self) -> py_trees.common.Status:
+        self.ticks += 1
+        if self.ticks == 2:
+            raise ValueError("broken detector")
+        self.context.robot.command(np.full(5, 1e-4))
+        return py_trees.common.Status.RUNNING
+
+
+class RaisingCondition(Condition):
+    def check(self) -> tuple[bool, str]:
+        raise RuntimeError("sensor exploded")
+
+
+def test_a_skill_that_raises_fails_with_zero_velocity_instead_of_crashing() -> None:
+    pub = CapturingPublisher()
+    robot = RobotLink(pub, 5)  # type: ignore[arg-type]
+    skill = Faulty("faulty")
+    skill.setup(context=FakeContext(robot))
+    for seq in range(2):
+        robot.begin_tick(_state(seq))
+        skill.tick_once()
+        robot.flush()
+    assert skill.status == py_trees.common.Status.FAILURE
+    assert "broken detector" in skill.feedback_message
+    assert pub.sent[-1].dq == (0.0,) * 5
+
+
+def test_a_condition_that_raises_does_not_hold() -> None:
+    cond = RaisingCondition("raising")
+    cond.setup(context=FakeContext(RobotLink(CapturingPublisher(), 5)))  # type: ignore[arg-type]
+    cond.tick_once()
+    assert cond.status == py_trees.common.Status.FAILURE
+    assert "sensor exploded" in cond.feedback_message

@@ -15,6 +15,9 @@ import py_trees
 from pydantic import BaseModel, ConfigDict
 
 from rvc_bt.errors import DeviceError
+from rvc_bt.log import get_logger
+
+_log = get_logger("plugin")
 
 
 class PluginParams(BaseModel):
@@ -63,10 +66,24 @@ class Skill(Plugin):
     requires: ClassVar[tuple[str, ...]] = ("robot",)
 
     def initialise(self) -> None:
-        self.start()
+        self._fault: str | None = None
+        try:
+            self.start()
+        except Exception as exc:  # a fault in a plug-in must not crash a running trial
+            self._fault = f"{type(exc).__name__}: {exc}"
+            _log.exception("skill_fault", node=self.name, phase="start")
 
     def update(self) -> py_trees.common.Status:
-        return self.step()
+        if getattr(self, "_fault", None) is None:
+            try:
+                return self.step()
+            except Exception as exc:  # stop, report, and let the tree's guards and fallbacks decide
+                self._fault = f"{type(exc).__name__}: {exc}"
+                _log.exception("skill_fault", node=self.name, phase="step")
+        if self.context is not None:
+            self.context.robot.stop(reason=f"{self.name}: fault")
+        self.feedback_message = f"fault: {self._fault}"
+        return py_trees.common.Status.FAILURE
 
     def terminate(self, new_status: py_trees.common.Status) -> None:
         if self.context is not None and new_status != py_trees.common.Status.SUCCESS:
@@ -92,7 +109,11 @@ class Condition(Plugin):
     kind: ClassVar[str] = "condition"
 
     def update(self) -> py_trees.common.Status:
-        holds, message = self.check()
+        try:
+            holds, message = self.check()
+        except Exception as exc:  # a failing check fails safe: the condition does not hold
+            _log.exception("condition_fault", node=self.name)
+            holds, message = False, f"fault: {type(exc).__name__}: {exc}"
         self.feedback_message = message
         return py_trees.common.Status.SUCCESS if holds else py_trees.common.Status.FAILURE
 
