@@ -65,7 +65,8 @@ class CameraRobotCalibration:
         if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(uv))):
             raise UsageError("calibration fit: points contain NaN or inf")
         design = np.column_stack([xy, np.ones(xy.shape[0])])
-        if np.linalg.matrix_rank(design - design.mean(axis=0) * np.array([0, 0, 1])) < 3:
+        spread = xy - xy.mean(axis=0)
+        if np.linalg.matrix_rank(spread, tol=1e-9) < 2:
             raise UsageError("calibration fit: the robot points are collinear; use a 2-D pattern")
         coef, *_ = np.linalg.lstsq(design, uv, rcond=None)  # (3, 2)
         residuals = np.linalg.norm(design @ coef - uv, axis=1)

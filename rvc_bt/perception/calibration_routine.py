@@ -28,14 +28,14 @@ Array = NDArray[np.float64]
 class CalibrationSettings:
     """Pattern (metres), speed, settling and averaging of the calibration procedure."""
 
-    working_height_m: float = 0.4e-3
+    working_height_m: float = 0.3e-3
     half_extent_m: float = 0.8e-3
     grid: int = 3  # grid x grid points
     centre_m: tuple[float, float] = (0.2e-3, 0.0)
     speed_m_s: float = 2e-3
-    reach_tolerance_m: float = 1e-6
+    reach_tolerance_m: float = 5e-6  # the pairs use the kinematic tip, so reaching exactly is not needed
     settle_steps: int = 6
-    frames_per_point: int = 4
+    frames_per_point: int = 8
     min_confidence: float = 0.5
     max_steps_per_point: int = 600
 

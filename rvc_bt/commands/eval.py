@@ -1,0 +1,106 @@
+"""`rvc-bt eval tip|contact|puncture --runs N --seed S [--json F]`: perception against simulator truth.
+
+Each evaluation starts its own simulator (a child process over Zenoh, lockstep) unless `--connect EP`
+points at a running one, and reports the statistics of DESIGN.md's JSON table. Exit 0 when the targets
+of issue 4 hold (tip: median ≤ 0.5 px, p95 ≤ 1.5 px; contact: median ≤ 15 µm, max ≤ 30 µm, no false
+contact, none missed), 1 when they do not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from rvc_bt.errors import NotAvailableError, UsageError
+
+NAME = "eval"
+HELP = "evaluate perception on simulated procedures: tip localization, contact detection, puncture"
+
+TIP_MEDIAN_PX, TIP_P95_PX = 0.5, 1.5
+CONTACT_MEDIAN_UM, CONTACT_MAX_UM = 15.0, 30.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("which", choices=("tip", "contact", "puncture"), help="what to evaluate")
+    parser.add_argument("--runs", type=int, default=10, help="number of simulated procedures (eyes)")
+    parser.add_argument("--seed", type=int, default=1000, help="first eye seed (use seeds not tuned on)")
+    parser.add_argument("--json", type=Path, help="write the summary as JSON to this file")
+    parser.add_argument("--connect", action="append", default=[], metavar="EP",
+                        help="use a running simulator at this Zenoh endpoint instead of starting one")
+    parser.add_argument("--gamma", type=float, default=None, help="contact: NCC drop threshold γ")
+    parser.add_argument("--speed-mm-s", type=float, default=None, help="contact: lowering speed (mm/s)")
+
+
+def _stat_line(name: str, stat: dict[str, Any], unit: str) -> str:
+    if stat.get("median") is None:
+        return f"  {name:<12} (no samples)"
+    return (f"  {name:<12} median {stat['median']:.3f}  mean {stat['mean']:.3f}  p95 {stat['p95']:.3f}  "
+            f"max {stat['max']:.3f} {unit}")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.runs < 1:
+        raise UsageError(f"--runs {args.runs}: expected at least 1")
+    connect = tuple(args.connect)
+    summary: dict[str, Any]
+    if args.which == "tip":
+        from rvc_bt.evaluation.tip_eval import evaluate_tip
+
+        summary = evaluate_tip(args.runs, args.seed, connect)
+        err = summary["error_px"]
+        print(f"eval tip: {summary['runs']} runs, {summary['frames']} frames, {summary['lost']} not visible")
+        print(_stat_line("error_px", err, "px"))
+        print(_stat_line("frame_ms", summary["frame_ms"], "ms"))
+        ok = err["median"] is not None and err["median"] <= TIP_MEDIAN_PX and err["p95"] <= TIP_P95_PX
+    elif args.which == "contact":
+        from rvc_bt.evaluation.contact_eval import LOWER_SPEED_M_S, evaluate_contact
+        from rvc_bt.perception.contact_ncc import NccSettings
+
+        settings = NccSettings() if args.gamma is None else NccSettings(gamma=args.gamma)
+        speed = LOWER_SPEED_M_S if args.speed_mm_s is None else args.speed_mm_s * 1e-3
+        if not 0 < speed <= 1e-3:
+            raise UsageError(f"--speed-mm-s {args.speed_mm_s}: expected 0 < speed <= 1 mm/s")
+        summary = evaluate_contact(args.runs, args.seed, settings, connect, speed)
+        over = summary["overshoot_um"]
+        print(f"eval contact: {summary['runs']} runs at {summary['speed_mm_s']:.3f} mm/s, γ = {summary['gamma']}: "
+              f"{summary['false_contacts']} false contacts, {summary['missed']} missed, "
+              f"{summary['punctured']} punctured")
+        print(_stat_line("overshoot_um", over, "µm"))
+        print(_stat_line("ncc_ms", summary["ncc_ms"], "ms"))
+        ok = (over["median"] is not None and over["median"] <= CONTACT_MEDIAN_UM and over["max"] <= CONTACT_MAX_UM
+              and summary["false_contacts"] == 0 and summary["missed"] == 0)
+    else:
+        summary = _evaluate_puncture(args, connect)
+        print(f"eval puncture: {json.dumps({k: v for k, v in summary.items() if k != 'per_run'})}")
+        ok = bool(summary.get("ok", True))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n")
+    return 0 if ok else 1
+
+
+def _evaluate_puncture(args: argparse.Namespace, connect: tuple[str, ...]) -> dict[str, Any]:
+    """Delegate to the puncture evaluation (issue 5) when this build has it."""
+    try:
+        module = importlib.import_module("rvc_bt.evaluation.puncture_eval")
+        evaluate = module.evaluate_puncture
+    except (ImportError, AttributeError) as exc:
+        raise NotAvailableError(f"`eval puncture` needs the puncture detector (issue 5), not in this build: {exc}"
+                                ) from None
+    result: dict[str, Any] = evaluate(args.runs, args.seed)
+    return result
+
+
+def _finite(value: Any) -> Any:
+    """The summary with NaN/inf replaced by None, so the file is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
