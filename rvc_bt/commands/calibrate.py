@@ -60,9 +60,9 @@ def calibrate_over(client: SimClient, robot: RobotModel, camera: CameraInfo,
             seen, image = frame.seq, frame.image
         dq = routine.tick(np.asarray(state.q), np.asarray(state.dq), image)
         if routine.finished:
-            client.step(np.zeros(robot.nq))
+            client.step([0.0] * robot.nq)
             return routine
-        client.step(dq)
+        client.step([float(v) for v in dq])
     raise DeviceError(f"calibration did not finish within {MAX_STEPS} control steps")
 
 
