@@ -107,7 +107,11 @@ class NccContactDetector:
         """Score one frame against the template (blocks ~0.1 ms); invalid when not armed or NaN."""
         if self._template is None:
             return self._invalid("not armed: call start() when lowering begins")
-        score, peak = self._match(_gray(image_bgr, self._box))
+        roi = _gray(image_bgr, self._box)
+        if float(roi.std()) < 0.5 * self.settings.min_template_std:  # blank or saturated frame: no evidence
+            self._streak = 0
+            return self._invalid(f"flat ROI (grey-level std {float(roi.std()):.2f}): no evidence", keep_armed=True)
+        score, peak = self._match(roi)
         if not math.isfinite(score):
             self._streak = 0
             return self._invalid("NCC is NaN (flat ROI)", keep_armed=True)
