@@ -1,0 +1,56 @@
+"""`rvc-bt train puncture --data DIR --out F`: train the puncture network (seeded, progress bar, checkpoints)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from rvc_bt.errors import UsageError
+
+NAME = "train"
+HELP = "train a perception model (puncture CNN) on a generated dataset"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("which", choices=("puncture",), help="which model")
+    parser.add_argument("--data", type=Path, required=True, help="dataset directory from `rvc-bt dataset`")
+    parser.add_argument("--out", type=Path, required=True, help="weights file to write (.pt)")
+    parser.add_argument("--val", type=Path, help="held-out dataset (unseen eyes) to report metrics on")
+    parser.add_argument("--seed", type=int, default=0, help="training seed")
+    parser.add_argument("--steps", type=int, default=None, help="optimizer steps (default from TrainConfig)")
+    parser.add_argument("--max-minutes", type=float, default=28.0, help="stop at this wall time (minutes)")
+    parser.add_argument("--aux-weight", type=float, default=1.0, help="decoder MSE weight; 0 = no decoder")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--json", type=Path, help="write the training summary as JSON")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rvc_bt.datasets.puncture import load_puncture_dataset
+    from rvc_bt.puncture.training import TrainConfig, train_and_save
+
+    if args.out.suffix != ".pt":
+        raise UsageError(f"train puncture: --out must be a .pt file, got {args.out}")
+    if args.aux_weight < 0:
+        raise UsageError(f"train puncture: --aux-weight must be >= 0, got {args.aux_weight}")
+    data = load_puncture_dataset(args.data)
+    validation = load_puncture_dataset(args.val) if args.val else None
+    kwargs = {"seed": args.seed, "max_minutes": args.max_minutes, "aux_weight": args.aux_weight,
+              "threads": args.threads}
+    if args.steps is not None:
+        if args.steps < 1:
+            raise UsageError(f"train puncture: --steps must be >= 1, got {args.steps}")
+        kwargs["steps"] = args.steps
+    config = TrainConfig(**kwargs)
+    summary = train_and_save(data, args.out, config, validation, progress=not args.no_progress)
+    print(f"{args.out}: {summary['steps_done']} steps in {summary['wall_s'] / 60:.1f} min, "
+          f"loss {summary['loss_first50']:.3f} → {summary['loss_last50']:.3f}")
+    if "validation" in summary:
+        v = summary["validation"]
+        print(f"held-out: AUC {v['roc_auc']:.4f}, missed {v['missed']}/{v['punctured_clips']}, "
+              f"false alarms {v['false_alarms']}/{v['clips']}, delay median {v['delay_frames']['median']} frames")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0

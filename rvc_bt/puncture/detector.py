@@ -1,0 +1,159 @@
+"""Puncture detection at run time: the shipped weights, p(puncture) every frame, confirmation over frames.
+
+`PunctureDetector.update(image, tip_px)` crops around the TRACKED tip, runs the backbone once on the new
+crop (features of earlier frames are cached), the GRU over the newest 7 Hz-stride window, and applies the
+`ConfirmationRule`: puncture is declared once p ≥ threshold on `confirm_frames` consecutive frames.
+`load_weights` refuses a missing, unreadable or foreign file with a `PunctureWeightsError` naming it.
+The decoder is not part of the weights: inference never runs it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from rvc_bt.errors import RvcError, UsageError
+from rvc_bt.puncture.model import ModelConfig, PunctureNet
+from rvc_bt.puncture.windows import WindowBuffer, WindowSpec, crop_gray
+
+WEIGHTS_FORMAT = "rvc-bt-puncture"
+WEIGHTS_VERSION = 1
+
+
+class PunctureWeightsError(RvcError, ValueError):
+    """A puncture weights file that is missing, unreadable, or not rvc-bt puncture weights."""
+
+
+def default_weights_path() -> Path:
+    """The weights shipped in the package (rvc_bt/weights/puncture.pt)."""
+    return Path(str(resources.files("rvc_bt") / "weights" / "puncture.pt"))
+
+
+def save_weights(model: PunctureNet, path: Path, summary: dict[str, Any]) -> None:
+    """Write inference weights (no decoder) with the model config and the training summary."""
+    state = {k: v for k, v in model.state_dict().items() if not k.startswith("decoder.")}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION, "config": model.config.as_dict(),
+                "state_dict": state, "summary": summary}, path)
+
+
+def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]:
+    """Load (model in eval mode, training summary) from `path` (default: the shipped weights).
+
+    Raises:
+        PunctureWeightsError: the file is missing, does not load, is not puncture weights, or its tensors do
+            not fit the network it describes.
+    """
+    path = Path(path) if path is not None else default_weights_path()
+    if not path.is_file():
+        raise PunctureWeightsError(f"puncture weights {path}: file not found (train them with "
+                                   f"`rvc-bt train puncture --data DIR --out {path}`)")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises pickle/zip/runtime errors of several kinds on a bad file
+        raise PunctureWeightsError(f"puncture weights {path}: cannot be read ({type(exc).__name__}: {exc}); "
+                                   "the file is corrupt or not a torch file") from exc
+    if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
+        found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        raise PunctureWeightsError(f"puncture weights {path}: expected format {WEIGHTS_FORMAT!r}, got {found!r}")
+    if blob.get("version") != WEIGHTS_VERSION:
+        raise PunctureWeightsError(f"puncture weights {path}: expected version {WEIGHTS_VERSION}, "
+                                   f"got {blob.get('version')!r}")
+    try:
+        model = PunctureNet(ModelConfig.from_dict(blob["config"]))
+        missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+    except (KeyError, TypeError, RuntimeError, UsageError) as exc:
+        raise PunctureWeightsError(f"puncture weights {path}: tensors do not fit the network: {exc}") from exc
+    missing = [k for k in missing if not k.startswith("decoder.")]
+    if missing or unexpected:
+        raise PunctureWeightsError(f"puncture weights {path}: missing tensors {missing[:5]}, "
+                                   f"unexpected {list(unexpected)[:5]}")
+    model.eval()
+    return model, dict(blob.get("summary", {}))
+
+
+@dataclass(frozen=True)
+class ConfirmationRule:
+    """Declare puncture when p ≥ `threshold` on `confirm_frames` consecutive camera frames."""
+
+    threshold: float = 0.5
+    confirm_frames: int = 2
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.threshold < 1.0:
+            raise UsageError(f"ConfirmationRule.threshold must be in (0, 1), got {self.threshold}")
+        if self.confirm_frames < 1:
+            raise UsageError(f"ConfirmationRule.confirm_frames must be >= 1, got {self.confirm_frames}")
+
+    def first_detection(self, probabilities: NDArray[np.float64]) -> int | None:
+        """Index of the frame at which a sequence of p values first confirms a puncture, or None."""
+        run = 0
+        for i, p in enumerate(probabilities):
+            run = run + 1 if p >= self.threshold else 0
+            if run >= self.confirm_frames:
+                return i
+        return None
+
+
+@dataclass(frozen=True)
+class PunctureReading:
+    """One frame's output: p(puncture), whether puncture is (now or already) confirmed, and the cost."""
+
+    frame_index: int
+    probability: float
+    detected: bool
+    consecutive: int
+    inference_ms: float
+
+
+class PunctureDetector:
+    """Frame-by-frame puncture detector; one instance per insertion (call `reset` before the next)."""
+
+    def __init__(self, weights: Path | None = None, rule: ConfirmationRule | None = None,
+                 threads: int | None = 2) -> None:
+        self.model, self.summary = load_weights(weights)
+        self.rule = rule or ConfirmationRule()
+        c = self.model.config
+        self.crop_px = c.crop_px
+        self._buffer = WindowBuffer(WindowSpec(c.window_length, c.window_stride))
+        if threads is not None:
+            torch.set_num_threads(threads)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new insertion: forget frames, probabilities and any confirmed detection."""
+        self._buffer.reset()
+        self._consecutive = 0
+        self.detected = False
+        self.detected_frame: int | None = None
+        self.probability = 0.0
+
+    @torch.no_grad()
+    def update(self, image: NDArray[np.uint8], tip_px: tuple[float, float]) -> PunctureReading:
+        """Feed one camera frame (BGR or gray) and the tracked tip pixel (u, v); blocks ~ms (CPU)."""
+        return self.update_crop(crop_gray(image, tip_px, self.crop_px))
+
+    @torch.no_grad()
+    def update_crop(self, crop: NDArray[np.uint8]) -> PunctureReading:
+        """Feed one ready (crop_px, crop_px) grayscale crop around the tip."""
+        if crop.shape != (self.crop_px, self.crop_px):
+            raise UsageError(f"PunctureDetector: crop must be ({self.crop_px}, {self.crop_px}), got {crop.shape}")
+        started = time.perf_counter()
+        feature = self.model.frame_features(torch.from_numpy(np.ascontiguousarray(crop))[None])[0]
+        window = torch.stack(self._buffer.push(feature))[None]  # type: ignore[arg-type]
+        p = float(torch.sigmoid(self.model.head(window))[0])
+        self.probability = p
+        self._consecutive = self._consecutive + 1 if p >= self.rule.threshold else 0
+        index = self._buffer.frames_seen - 1
+        if not self.detected and self._consecutive >= self.rule.confirm_frames:
+            self.detected, self.detected_frame = True, index
+        return PunctureReading(frame_index=index, probability=p, detected=self.detected,
+                               consecutive=self._consecutive,
+                               inference_ms=(time.perf_counter() - started) * 1e3)
