@@ -125,7 +125,8 @@ class TipTracker:
         wide = sample_strip(roi, origin, axis, self._s, self._t)
         edge = np.concatenate([wide[:3], wide[-3:]], axis=0)
         background = np.median(edge, axis=0)
-        noise = float(1.4826 * np.median(np.abs(edge - background[None, :]))) + 0.5
+        # Pixel noise from neighbour differences along the strip: veins and shadow edges vary slowly there.
+        noise = float(1.4826 / math.sqrt(2.0) * np.median(np.abs(np.diff(edge, axis=1)))) + 0.5
         height = ridge - background
         found = _half_crossing(height, s.back_px, s.level_fraction)
         if found is not None:  # again with the body window behind the first crossing, not the prior

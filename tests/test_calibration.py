@@ -1,0 +1,127 @@
+"""Camera–robot calibration: the affine fit, the file contract (refusing stale files), and the routine over
+the real simulator process (Zenoh, lockstep)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rvc_bt.bench.sim_bench import SimClient, free_loopback_endpoint, start_simulator, stop_simulator
+from rvc_bt.commands.calibrate import calibrate_over
+from rvc_bt.errors import UsageError
+from rvc_bt.model.description import RobotDescription
+from rvc_bt.model.robot_model import RobotModel
+from rvc_bt.perception.calibration import CameraRobotCalibration
+from rvc_bt.perception.calibration_routine import CalibrationSettings
+from rvc_bt.transport.bus import query
+from rvc_bt.transport.codec import CameraInfo
+from sim.camera_model import CameraModel
+
+TRUE = np.array([[136.0e3, 800.0, 321.0], [-500.0, -136.6e3, 238.0]])
+
+
+def _points(n: int = 9) -> np.ndarray:
+    g = np.linspace(-0.8e-3, 0.8e-3, 3)
+    return np.array([(x, y) for x in g for y in g])[:n]
+
+
+def test_fit_recovers_an_affine_map_and_reports_the_residual() -> None:
+    xy = _points()
+    rng = np.random.default_rng(0)
+    uv = xy @ TRUE[:, :2].T + TRUE[:, 2] + rng.normal(0, 0.2, (len(xy), 2))
+    cal = CameraRobotCalibration.fit(xy, uv, 640, 480, 136.33)
+    assert np.allclose(cal.project(xy), uv, atol=0.6)
+    assert 0.05 < cal.residual_px < 0.4
+    assert cal.max_residual_px >= cal.residual_px
+    assert np.allclose(cal.unproject(cal.project(xy)), xy, atol=1e-12)
+    assert cal.points == 9
+
+
+def test_prior_is_the_camera_info_map() -> None:
+    prior = CameraRobotCalibration.prior(640, 480, 136.33)
+    pts = np.array([[0.0, 0.0], [1e-3, -0.5e-3], [-1.2e-3, 0.9e-3]])
+    assert np.allclose(prior.project(pts), CameraModel().project(pts), atol=1e-9)
+    assert prior.direction(np.array([1.0, 1.0, -5.0])) == pytest.approx((2 ** -0.5, -(2 ** -0.5)))
+
+
+@pytest.mark.parametrize(("xy", "words"), [
+    (np.array([[0.0, 0.0], [1e-3, 0.0]]), ">= 3"),
+    (np.array([[0.0, 0.0], [1e-3, 0.0], [2e-3, 0.0], [3e-3, 0.0]]), "collinear"),
+    (np.array([[0.0, 0.0], [1e-3, 0.0], [np.nan, 1e-3]]), "NaN"),
+], ids=["too-few", "collinear", "nan"])
+def test_fit_refuses_bad_points(xy: np.ndarray, words: str) -> None:
+    with pytest.raises(UsageError) as e:
+        CameraRobotCalibration.fit(xy, np.zeros_like(xy), 640, 480, 136.33)
+    assert words in str(e.value)
+
+
+def test_save_load_round_trip(tmp_path: Path) -> None:
+    xy = _points()
+    cal = CameraRobotCalibration.fit(xy, xy @ TRUE[:, :2].T + TRUE[:, 2], 640, 480, 136.33, working_height_m=3e-4)
+    path = tmp_path / "sub" / "cal.json"
+    cal.save(path)
+    back = CameraRobotCalibration.load(path, 640, 480, 136.33)
+    assert np.allclose(back.a, cal.a)
+    assert (back.width_px, back.height_px, back.px_per_mm, back.points) == (640, 480, 136.33, 9)
+    assert back.working_height_m == pytest.approx(3e-4)
+
+
+@pytest.mark.parametrize(("camera", "words"), [
+    ((800, 600, 136.33), ("640x480", "800x600")),
+    ((640, 480, 120.0), ("136.33", "120.0")),
+], ids=["other-size", "other-scale"])
+def test_load_refuses_a_mismatched_file_naming_file_and_both_values(
+        tmp_path: Path, camera: tuple[int, int, float], words: tuple[str, str]) -> None:
+    path = tmp_path / "cal.json"
+    CameraRobotCalibration.prior(640, 480, 136.33).save(path)
+    with pytest.raises(UsageError) as e:
+        CameraRobotCalibration.load(path, *camera)
+    assert str(path) in str(e.value)
+    assert all(w in str(e.value) for w in words)
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ("not json", "not a readable JSON"),
+    (json.dumps({"format": "something-else", "version": 1}), "expected format"),
+    (json.dumps({"format": "rvc-bt/camera-robot-calibration", "version": 1, "matrix": [[1, 2]],
+                 "camera": {"width_px": 640, "height_px": 480, "px_per_mm": 136.33}}), "malformed"),
+    (json.dumps({"format": "rvc-bt/camera-robot-calibration", "version": 1, "matrix": [[1, 0, 0], [2, 0, 0]],
+                 "camera": {"width_px": 640, "height_px": 480, "px_per_mm": 136.33}}), "invertible"),
+], ids=["garbage", "format", "short-matrix", "singular"])
+def test_load_refuses_files_that_are_not_calibrations(tmp_path: Path, text: str, words: str) -> None:
+    path = tmp_path / "cal.json"
+    path.write_text(text)
+    with pytest.raises(UsageError) as e:
+        CameraRobotCalibration.load(path)
+    assert words in str(e.value) and str(path) in str(e.value)
+
+
+def test_missing_file_says_how_to_make_one(tmp_path: Path) -> None:
+    with pytest.raises(UsageError) as e:
+        CameraRobotCalibration.load(tmp_path / "none.json")
+    assert "rvc-bt calibrate" in str(e.value)
+
+
+def test_routine_over_the_simulator_fits_the_true_camera() -> None:
+    endpoint = free_loopback_endpoint()
+    proc = start_simulator(["--seed", "31", "--listen", endpoint])
+    client = None
+    try:
+        client = SimClient([endpoint], digest_frames=False)
+        client.wait_ready()
+        camera = query(client.session, client.keys.camera_info, CameraInfo, 10.0)
+        robot = RobotModel(query(client.session, client.keys.robot_description, RobotDescription, 10.0))
+        routine = calibrate_over(client, robot, camera, CalibrationSettings())
+    finally:
+        if client is not None:
+            client.close()
+        stop_simulator(proc)
+    assert not routine.failed, routine.progress.message
+    cal = routine.result
+    assert cal is not None and cal.points == 9
+    assert cal.residual_px <= 0.5
+    grid = np.array([(x, y) for x in np.linspace(-1.5e-3, 1.5e-3, 5) for y in np.linspace(-1e-3, 1e-3, 5)])
+    assert float(np.abs(cal.project(grid) - CameraModel().project(grid)).max()) <= 1.0

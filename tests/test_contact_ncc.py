@@ -1,0 +1,89 @@
+"""NCC contact detector (paper eqs. 1–2): arming, the drop, γ and debounce, guards (featureless, flat, NaN)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from rvc_bt.errors import UsageError
+from rvc_bt.perception.contact_ncc import NccContactDetector, NccSettings
+
+
+def _frame(shift_px: float = 0.0, blur: float = 0.0, seed: int = 0) -> np.ndarray:
+    """A textured BGR frame with a bright needle ending at (320 + shift, 240)."""
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.integers(40, 90, (480, 640)).astype(np.uint8), (0, 0), 2.0)
+    cv2.line(img, (200, 240), (int(320 + shift_px), 240), 200, 5)
+    if blur:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    return np.asarray(cv2.merge([img, img, img]), np.uint8)
+
+
+def test_same_frame_gives_zero_drop_and_no_contact() -> None:
+    det = NccContactDetector(NccSettings(gamma=0.1))
+    armed = det.start(_frame(), (320.0, 240.0))
+    assert armed.valid and armed.score0 == pytest.approx(1.0, abs=1e-4)
+    reading = det.update(_frame())
+    assert reading.valid and reading.drop == pytest.approx(0.0, abs=1e-4) and not reading.contact
+    assert reading.peak_uv_px is not None
+
+
+def test_appearance_change_drops_ncc_past_gamma() -> None:
+    det = NccContactDetector(NccSettings(gamma=0.05))
+    det.start(_frame(), (320.0, 240.0))
+    reading = det.update(_frame(blur=3.0))
+    assert reading.drop >= 0.05 and reading.contact
+    assert reading.drop == pytest.approx((reading.score0 - reading.score) / reading.score0)
+
+
+def test_confirm_frames_debounces() -> None:
+    det = NccContactDetector(NccSettings(gamma=0.05, confirm_frames=2))
+    det.start(_frame(), (320.0, 240.0))
+    assert not det.update(_frame(blur=3.0)).contact
+    assert det.update(_frame(blur=3.0)).contact
+    assert not det.update(_frame()).contact  # back below γ: the streak restarts
+
+
+def test_featureless_template_is_invalid_not_armed() -> None:
+    flat = np.full((480, 640, 3), 90, np.uint8)
+    det = NccContactDetector()
+    reading = det.start(flat, (320.0, 240.0))
+    assert not reading.valid and "featureless" in reading.reason and not det.armed
+    assert not det.update(_frame()).valid
+
+
+def test_flat_roi_is_no_evidence_and_no_contact() -> None:
+    det = NccContactDetector(NccSettings(gamma=0.05))
+    det.start(_frame(), (320.0, 240.0))
+    reading = det.update(np.zeros((480, 640, 3), np.uint8))
+    assert not reading.valid and math.isnan(reading.drop) and not reading.contact and det.armed
+
+
+def test_update_before_start_and_roi_outside_frame() -> None:
+    det = NccContactDetector()
+    assert "not armed" in det.update(_frame()).reason
+    assert "leaves" in det.start(_frame(), (3.0, 240.0)).reason
+    assert "not finite" in det.start(_frame(), (math.nan, 240.0)).reason
+
+
+@pytest.mark.parametrize("kwargs", [{"gamma": 0.0}, {"gamma": 1.5}, {"template_half_px": 1}, {"confirm_frames": 0}],
+                         ids=["gamma-0", "gamma-1.5", "tiny-template", "no-confirm"])
+def test_settings_are_checked(kwargs: dict[str, float]) -> None:
+    with pytest.raises(UsageError):
+        NccSettings(**kwargs)  # type: ignore[arg-type]
+
+
+def test_per_frame_cost_is_under_1_ms() -> None:
+    det = NccContactDetector()
+    det.start(_frame(), (320.0, 240.0))
+    frame = _frame(blur=1.0)
+    times = []
+    for _ in range(100):
+        t0 = time.perf_counter()
+        det.update(frame)
+        times.append(time.perf_counter() - t0)
+    assert float(np.median(times)) * 1e3 <= 1.0

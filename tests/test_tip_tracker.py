@@ -1,0 +1,110 @@
+"""Tip tracker: sub-pixel accuracy on rendered frames, tracking, re-acquisition, "not visible", speed."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from rvc_bt.perception.tip_tracker import TipPrior, TipTracker
+from sim.render import MicroscopeRenderer, NeedleRenderState
+from sim.robot_description import NeedleRobotSpec
+from sim.scene import make_scene
+
+
+@pytest.fixture(scope="module")
+def renderer() -> MicroscopeRenderer:
+    return MicroscopeRenderer(make_scene(4242))
+
+
+def _needle_at(dx_m: float, dy_m: float, tip_z_m: float) -> NeedleRenderState:
+    """The home needle translated so its tip is at (home x + dx, dy, tip_z)."""
+    holder, elbow, tip = NeedleRobotSpec().home_points_m()
+    shift = np.array([dx_m, dy_m, tip_z_m - tip[2]])
+    return NeedleRenderState(holder_m=holder + shift, elbow_m=elbow + shift, tip_m=tip + shift)
+
+
+def _true_px(renderer: MicroscopeRenderer, needle: NeedleRenderState) -> tuple[float, float]:
+    u, v = renderer.camera.project(needle.tip_m)
+    return float(u), float(v)
+
+
+POSES = [(dx * 1e-3, dy * 1e-3, z * 1e-3) for dx, dy, z in
+         [(0.0, 0.0, 0.3), (0.6, 0.4, 0.25), (-0.8, -0.5, 0.35), (1.2, -0.9, 0.2), (-0.4, 0.2, 0.15)]]
+
+
+def test_tip_error_is_subpixel_with_a_kinematic_prior(renderer: MicroscopeRenderer) -> None:
+    rng = np.random.default_rng(1)
+    errors = []
+    for k, (dx, dy, z) in enumerate(POSES):
+        needle = _needle_at(dx, dy, z)
+        u, v = _true_px(renderer, needle)
+        tracker = TipTracker()
+        estimate = tracker.update(renderer.render(needle, k), TipPrior((u + rng.normal(0, 3), v + rng.normal(0, 3))))
+        assert estimate.visible and estimate.state == "tracking"
+        assert estimate.uv_px is not None
+        errors.append(math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v))
+    assert float(np.median(errors)) <= 0.5, errors
+    assert max(errors) <= 1.5, errors
+
+
+@pytest.mark.xfail(reason="known limitation: a tip ending on the edge of a vein that crosses the strip "
+                          "diagonally is placed ~2.7 px too far along the axis (per-column background)", strict=True)
+def test_tip_ending_on_a_diagonal_vein_edge(renderer: MicroscopeRenderer) -> None:
+    needle = _needle_at(0.3e-3, 0.9e-3, 0.4e-3)
+    u, v = _true_px(renderer, needle)
+    estimate = TipTracker().update(renderer.render(needle, 4), TipPrior((u, v)))
+    assert estimate.uv_px is not None
+    assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5
+
+
+def test_tracks_a_moving_tip_without_a_prior(renderer: MicroscopeRenderer) -> None:
+    tracker = TipTracker()
+    needle = _needle_at(0.0, 0.0, 0.3e-3)
+    tracker.update(renderer.render(needle, 0), TipPrior(_true_px(renderer, needle)))
+    for k in range(1, 8):  # 5 px a frame to the right, prior only from the last estimate
+        needle = _needle_at(k * 5 / 136.33e3, 0.0, 0.3e-3)
+        estimate = tracker.update(renderer.render(needle, k))
+        assert estimate.uv_px is not None
+        u, v = _true_px(renderer, needle)
+        assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5
+
+
+def test_reacquires_from_the_whole_frame_when_the_prior_is_far_off(renderer: MicroscopeRenderer) -> None:
+    needle = _needle_at(0.5e-3, -0.3e-3, 0.3e-3)
+    u, v = _true_px(renderer, needle)
+    estimate = TipTracker().update(renderer.render(needle, 3), TipPrior((u + 120.0, v - 80.0)))
+    assert estimate.state == "acquired"
+    assert estimate.uv_px is not None
+    assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5
+
+
+def test_no_needle_is_a_lost_state_not_an_exception(renderer: MicroscopeRenderer) -> None:
+    tracker = TipTracker()
+    estimate = tracker.update(renderer.background(), TipPrior((330.0, 240.0)))
+    assert (estimate.state, estimate.uv_px, estimate.confidence, estimate.visible) == ("lost", None, 0.0, False)
+
+
+@pytest.mark.parametrize("prior", [TipPrior((math.nan, 10.0)), TipPrior((300.0, 200.0), (0.0, 0.0)),
+                                   TipPrior((-500.0, 9000.0))], ids=["nan", "zero-axis", "outside"])
+def test_bad_priors_do_not_raise(renderer: MicroscopeRenderer, prior: TipPrior) -> None:
+    needle = _needle_at(0.0, 0.0, 0.3e-3)
+    estimate = TipTracker().update(renderer.render(needle, 0), prior)
+    if estimate.uv_px is not None:  # re-acquired from the whole frame
+        u, v = _true_px(renderer, needle)
+        assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5
+
+
+def test_per_frame_cost_is_under_2_ms(renderer: MicroscopeRenderer) -> None:
+    needle = _needle_at(0.2e-3, 0.1e-3, 0.3e-3)
+    image = renderer.render(needle, 0)
+    prior = TipPrior(_true_px(renderer, needle))
+    tracker = TipTracker()
+    times = []
+    for _ in range(60):
+        t0 = time.perf_counter()
+        tracker.update(image, prior)
+        times.append(time.perf_counter() - t0)
+    assert float(np.median(times)) * 1e3 <= 2.0
