@@ -24,6 +24,11 @@ class ClockTimeout(py_trees.decorators.Decorator):
         self._clock: Callable[[], float] = time.monotonic
         self._started_s = 0.0
 
+    @property
+    def duration(self) -> float:
+        """The limit in seconds (the attribute name py_trees' Timeout uses)."""
+        return self.duration_s
+
     def setup(self, **kwargs: Any) -> None:
         context = kwargs.get("context")
         if context is not None and hasattr(context, "now_s"):
