@@ -27,7 +27,7 @@ CONTACT_MEDIAN_UM, CONTACT_MAX_UM = 15.0, 30.0
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("which", choices=("tip", "contact", "puncture"), help="what to evaluate")
     parser.add_argument("--runs", type=int, default=10, help="number of simulated procedures (eyes)")
-    parser.add_argument("--seed", type=int, default=1000, help="first eye seed (use seeds not tuned on)")
+    parser.add_argument("--seed", type=int, default=5000, help="first eye seed (tuning used 0-3999)")
     parser.add_argument("--json", type=Path, help="write the summary as JSON to this file")
     parser.add_argument("--connect", action="append", default=[], metavar="EP",
                         help="use a running simulator at this Zenoh endpoint instead of starting one")

@@ -51,8 +51,12 @@ class LoweringRun:
 
 
 def run_lowering(h: SimHarness, settings: NccSettings, speed_m_s: float = LOWER_SPEED_M_S,
-                 approach_m: float = APPROACH_M, stop_on_contact: bool = True) -> LoweringRun:
-    """One lowering on the harness's current eye (see the module docstring); blocks a few seconds."""
+                 approach_m: float = APPROACH_M, stop_on_contact: bool = True, oracle: bool = False) -> LoweringRun:
+    """One lowering on the harness's current eye (see the module docstring); blocks a few seconds.
+
+    `oracle=True` fires on the first frame at or after the TRUE contact instead of the detector's verdict:
+    it measures the pipeline's latency floor (frame period + device latency + braking) at this speed.
+    """
     run = LoweringRun(seed=h.seed)
     cam = h.camera
     cal = CameraRobotCalibration.prior(cam.width, cam.height, cam.px_per_mm)
@@ -95,7 +99,7 @@ def run_lowering(h: SimHarness, settings: NccSettings, speed_m_s: float = LOWER_
             run.drops.append(reading.drop)
             run.in_contact.append(touched)
             run.travel_um.append(travel * 1e6)
-            if reading.contact and not run.fired:
+            if (touched if oracle else reading.contact) and not run.fired:
                 run.fired, run.false_contact = True, not touched
                 if stop_on_contact:
                     return True
@@ -120,26 +124,30 @@ def run_lowering(h: SimHarness, settings: NccSettings, speed_m_s: float = LOWER_
 
 
 def lowering_runs(runs: int, seed: int, settings: NccSettings, connect: tuple[str, ...] = (),
-                  speed_m_s: float = LOWER_SPEED_M_S, stop_on_contact: bool = True) -> list[LoweringRun]:
+                  speed_m_s: float = LOWER_SPEED_M_S, stop_on_contact: bool = True,
+                  oracle: bool = False) -> list[LoweringRun]:
     """`runs` lowerings on eyes seed, seed+1, … in one simulator process (blocks; ~1 s wall each)."""
     out = []
     with SimHarness(seed, connect=connect) as h:
         for i in range(runs):
             if i:
                 h.reset(seed + i)
-            out.append(run_lowering(h, settings, speed_m_s, stop_on_contact=stop_on_contact))
+            out.append(run_lowering(h, settings, speed_m_s, stop_on_contact=stop_on_contact, oracle=oracle))
     return out
 
 
 def evaluate_contact(runs: int, seed: int, settings: NccSettings | None = None, connect: tuple[str, ...] = (),
-                     speed_m_s: float = LOWER_SPEED_M_S) -> dict[str, Any]:
-    """The `eval contact` JSON summary: runs, overshoot_um (statistic), false_contacts, missed, …"""
+                     speed_m_s: float = LOWER_SPEED_M_S, oracle: bool = False) -> dict[str, Any]:
+    """The `eval contact` JSON summary: runs, overshoot_um (statistic), false_contacts, missed, …
+
+    `oracle=True` replaces the detector by the truth (the latency floor; see `run_lowering`).
+    """
     settings = settings or NccSettings()
     started = time.perf_counter()
-    results = lowering_runs(runs, seed, settings, connect, speed_m_s)
+    results = lowering_runs(runs, seed, settings, connect, speed_m_s, oracle=oracle)
     detected = [r for r in results if r.fired and not r.false_contact]
     return {
-        "runs": runs, "seed": seed, "gamma": settings.gamma, "speed_mm_s": speed_m_s * 1e3,
+        "runs": runs, "seed": seed, "gamma": settings.gamma, "speed_mm_s": speed_m_s * 1e3, "oracle": oracle,
         "overshoot_um": summarize(r.overshoot_um for r in detected),
         "false_contacts": sum(r.false_contact for r in results),
         "missed": sum(r.missed for r in results),
