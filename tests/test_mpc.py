@@ -181,3 +181,16 @@ def test_random_targets_and_starts_never_give_nan(robot: RobotModel, tx: float, 
         if not result.ok:
             assert np.all(result.dq == 0.0)
         q, dq = q + result.dq * mpc.settings.dt_s, result.dq
+
+
+def test_slow_line_started_a_few_um_off_the_tip_is_feasible_and_rejoined(robot: RobotModel) -> None:
+    """Regression: insertion at 0.1 mm/s begun while the robot still moves (latency) used to stall the QP."""
+    mpc = RcmMpc(robot, MpcSettings(latency_steps=1))
+    kin = robot.kinematics(robot.neutral())
+    off = kin.tip_m + np.array([0.0, 0.0, -2.5e-6])  # the line starts 2.5 µm below the tip
+    line = PathConstraint.line(off, kin.tip_axis)
+    request = MotionRequest(off + 300e-6 * kin.tip_axis, line, tip_speed_limit_m_s=0.1e-3)
+    trace = run_closed_loop(mpc, robot.neutral(), request, 90)
+    assert all(r.ok for r in trace.results)
+    assert np.linalg.norm(line.deviation_m(trace.tip_m[-1])) <= 0.5e-6
+    assert trace.rcm_error_max_m <= RCM_LIMIT_M

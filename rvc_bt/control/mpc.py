@@ -219,7 +219,12 @@ class RcmMpc:
         weights = np.full(horizon, s.tracking_weight)
         weights[-1] += s.terminal_weight
         w_rows = np.repeat(weights, 3) / step_um**2
-        residual = (target - kin.tip_m).reshape(-1) * um
+        # A far reference is pulled in to 1.5 horizons of travel: same direction, same full-speed motion,
+        # but a cost whose scale does not grow with the distance (which would stall the solver).
+        offsets = (target - kin.tip_m) * um
+        lengths = np.linalg.norm(offsets, axis=1, keepdims=True)
+        offsets = offsets * np.minimum(1.0, 1.5 * horizon * step_um / np.maximum(lengths, 1e-12))
+        residual = offsets.reshape(-1)
         weighted = tip_steps.T * w_rows
         hessian = 2.0 * weighted @ tip_steps + self._regularizer
         offset = np.zeros(self.n_var)
@@ -253,8 +258,10 @@ class RcmMpc:
             path_steps = _kron(self._lower_steps, path_step)
             hessian += 2.0 * s.path_weight * path_steps.T @ path_steps
             gradient += 2.0 * s.path_weight * path_steps.T @ np.tile(path_dev, horizon)
-        path_allow = np.where(np.arange(2)[None, :] < n_path,
-                              np.maximum(s.path_tolerance_m * um, np.abs(path_dev)[None, :] - end_steps * 1.0),
+        # A tip off its path returns at most 1 µm a step, and never faster than the lateral speed allowance.
+        path_recovery_um = min(1.0, 0.5 * _SPEED_FRACTIONS[1] * step_um)
+        shrinking = np.abs(path_dev)[None, :] - end_steps * path_recovery_um
+        path_allow = np.where(np.arange(2)[None, :] < n_path, np.maximum(s.path_tolerance_m * um, shrinking),
                               np.inf).reshape(-1)
         p_rep = np.tile(path_dev, len(self.blocks))
         # Tip speed polytope, first axis towards the end of the reference.

@@ -38,12 +38,13 @@ class RobotLink:
     """Latest robot state in, one command per tick out; `stop()` is always safe to call."""
 
     def __init__(self, publisher: TypedPublisher, n_joints: int, deadline_periods: float = 3.0,
-                 control_period_s: float = 1.0 / 60.0, sender: str = "executive") -> None:
+                 control_period_s: float = 1.0 / 60.0, sender: str = "executive", lockstep: bool = True) -> None:
         self._publisher = publisher
         self.n_joints = n_joints
         self.deadline_periods = deadline_periods
         self.control_period_s = control_period_s
         self.sender = sender
+        self.lockstep = lockstep
         self.state: RobotState | None = None
         self._pending: Array | None = None
         self._pending_reason = ""
@@ -109,5 +110,7 @@ class RobotLink:
         return bool(np.any(np.abs(self.last_dq) > threshold))
 
     def state_age_wall_s(self) -> float:
-        """Wall-clock seconds since the current state arrived (inf without one)."""
-        return math.inf if self._state_wall_s is None else time.monotonic() - self._state_wall_s
+        """Seconds since the current state arrived (inf without one); 0 in lockstep, where the device waits."""
+        if self._state_wall_s is None:
+            return math.inf
+        return 0.0 if self.lockstep else time.monotonic() - self._state_wall_s

@@ -118,7 +118,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
             from rvc_bt.puncture.detector import PunctureDetector
 
             puncture_detector = PunctureDetector(options.weights_file)
-        robot = RobotLink(link.commands, model.nq)
+        robot = RobotLink(link.commands, model.nq, lockstep=not options.realtime)
         mpc = RcmMpc(model, MpcSettings(latency_steps=options.latency_steps))
         context = Context(robot=robot, model=model, mpc=mpc, camera=camera, calibration=calibration,
                           tracker=TipTracker(), contact_detector=NccContactDetector(),
