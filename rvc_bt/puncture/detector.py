@@ -125,6 +125,8 @@ class PunctureDetector:
         self._buffer = WindowBuffer(WindowSpec(c.window_length, c.window_stride))
         if threads is not None:
             torch.set_num_threads(threads)
+        with torch.no_grad():  # the first pass allocates and picks kernels (~1 s): not on the first real frame
+            self.model.head(self.model.frame_features(torch.zeros(1, c.crop_px, c.crop_px))[None])
         self.reset()
 
     def reset(self) -> None:
