@@ -23,6 +23,7 @@ def test_eval_tip_one_procedure_meets_the_target() -> None:
     assert summary["frames"] > 100
     assert set(summary["error_px"]) >= STAT_KEYS
     assert summary["error_px"]["median"] <= 0.5
+    assert summary["error_px_working_band"]["n"] > 0
     assert summary["frame_ms"]["median"] <= 2.0
 
 
@@ -31,6 +32,7 @@ def test_eval_contact_counts_add_up() -> None:
     assert summary["runs"] == 1 and set(summary["overshoot_um"]) >= STAT_KEYS
     run = summary["per_run"][0]
     detected = run["fired"] and not run["false_contact"]
+    assert summary["device_errors"] == 0
     assert summary["false_contacts"] + summary["missed"] + int(detected) == 1
     assert summary["ncc_ms"]["n"] > 0 and summary["ncc_ms"]["median"] <= 1.0
 

@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         err = summary["error_px"]
         print(f"eval tip: {summary['runs']} runs, {summary['frames']} frames, {summary['lost']} not visible")
         print(_stat_line("error_px", err, "px"))
+        print(_stat_line("  z<=0.5mm", summary["error_px_working_band"], "px"))
         print(_stat_line("frame_ms", summary["frame_ms"], "ms"))
         ok = err["median"] is not None and err["median"] <= TIP_MEDIAN_PX and err["p95"] <= TIP_P95_PX
     elif args.which == "contact":
@@ -68,11 +69,11 @@ def run(args: argparse.Namespace) -> int:
         over = summary["overshoot_um"]
         print(f"eval contact: {summary['runs']} runs at {summary['speed_mm_s']:.3f} mm/s, γ = {summary['gamma']}: "
               f"{summary['false_contacts']} false contacts, {summary['missed']} missed, "
-              f"{summary['punctured']} punctured")
+              f"{summary['punctured']} punctured, {summary['device_errors']} device errors")
         print(_stat_line("overshoot_um", over, "µm"))
         print(_stat_line("ncc_ms", summary["ncc_ms"], "ms"))
         ok = (over["median"] is not None and over["median"] <= CONTACT_MEDIAN_UM and over["max"] <= CONTACT_MAX_UM
-              and summary["false_contacts"] == 0 and summary["missed"] == 0)
+              and summary["false_contacts"] == 0 and summary["missed"] == 0 and summary["device_errors"] == 0)
     else:
         summary = _evaluate_puncture(args, connect)
         print(f"eval puncture: {json.dumps({k: v for k, v in summary.items() if k != 'per_run'})}")

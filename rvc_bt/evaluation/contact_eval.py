@@ -18,8 +18,10 @@ from typing import Any
 import numpy as np
 
 from rvc_bt.control.path_constraint import PathConstraint
+from rvc_bt.errors import DeviceError
 from rvc_bt.evaluation.harness import SimHarness, Step
 from rvc_bt.evaluation.moves import hold, move_tip
+from rvc_bt.log import get_logger
 from rvc_bt.model.eye import EyeGeometry
 from rvc_bt.perception.calibration import CameraRobotCalibration
 from rvc_bt.perception.contact_ncc import NccContactDetector, NccSettings
@@ -30,6 +32,7 @@ LOWER_SPEED_M_S = 0.1e-3  # see docs/perception.md: overshoot vs duration
 APPROACH_M = 0.25e-3  # start of the slow lowering above the modelled retina (veins reach 0.12 mm)
 SAFETY_TRAVEL_M = 60e-6  # evaluation stops a lowering this far past true contact (counted as missed)
 STOP_HOLD_STEPS = 12
+_log = get_logger("eval.contact")
 
 
 @dataclass
@@ -37,6 +40,7 @@ class LoweringRun:
     """One lowering: the outcome, truth metrics and the per-frame NCC trace (drop, in contact?, travel µm)."""
 
     seed: int
+    device_error: bool = False  # the run broke off (device stalled); not counted as missed
     fired: bool = False
     false_contact: bool = False
     missed: bool = False
@@ -127,12 +131,25 @@ def lowering_runs(runs: int, seed: int, settings: NccSettings, connect: tuple[st
                   speed_m_s: float = LOWER_SPEED_M_S, stop_on_contact: bool = True,
                   oracle: bool = False) -> list[LoweringRun]:
     """`runs` lowerings on eyes seed, seed+1, … in one simulator process (blocks; ~1 s wall each)."""
-    out = []
-    with SimHarness(seed, connect=connect) as h:
+    out: list[LoweringRun] = []
+    h: SimHarness | None = None
+    try:
         for i in range(runs):
-            if i:
-                h.reset(seed + i)
-            out.append(run_lowering(h, settings, speed_m_s, stop_on_contact=stop_on_contact, oracle=oracle))
+            try:
+                if h is None:
+                    h = SimHarness(seed + i, connect=connect)
+                elif i:
+                    h.reset(seed + i)
+                out.append(run_lowering(h, settings, speed_m_s, stop_on_contact=stop_on_contact, oracle=oracle))
+            except DeviceError as exc:  # a stalled device: record it, start afresh for the next eye
+                _log.warning("lowering_device_error", seed=seed + i, error=str(exc))
+                out.append(LoweringRun(seed=seed + i, device_error=True, note=f"device error: {exc}"))
+                if h is not None:
+                    h.close()
+                    h = None
+    finally:
+        if h is not None:
+            h.close()
     return out
 
 
@@ -151,6 +168,7 @@ def evaluate_contact(runs: int, seed: int, settings: NccSettings | None = None, 
         "overshoot_um": summarize(r.overshoot_um for r in detected),
         "false_contacts": sum(r.false_contact for r in results),
         "missed": sum(r.missed for r in results),
+        "device_errors": sum(r.device_error for r in results),
         "punctured": sum(r.punctured for r in results),
         "duration_s": summarize(r.duration_s for r in results),
         "ncc_ms": summarize(ms for r in results for ms in r.ncc_ms),

@@ -24,6 +24,7 @@ from rvc_bt.stats import summarize
 WORKING_HEIGHT_M = 0.3e-3
 LOWER_SPEED_M_S = 0.2e-3
 PUSH_PAST_CONTACT_M = 20e-6
+WORKING_BAND_M = 0.5e-3  # frames with the tip at or below this height also get their own statistic
 
 
 @dataclass
@@ -110,5 +111,8 @@ def evaluate_tip(runs: int, seed: int, connect: tuple[str, ...] = (), waypoints:
                                "median_px": float(np.median(errs)) if errs else None,
                                "max_px": float(np.max(errs)) if errs else None})
     return {"runs": runs, "seed": seed, "frames": score.frames, "lost": score.lost,
-            "error_px": summarize(score.errors_px), "frame_ms": summarize(score.frame_ms),
+            "error_px": summarize(score.errors_px),
+            "error_px_working_band": summarize(e for e, z in zip(score.errors_px, score.heights_m, strict=True)
+                                               if z <= WORKING_BAND_M),
+            "working_band_m": WORKING_BAND_M, "frame_ms": summarize(score.frame_ms),
             "per_run": score.runs, "wall_s": time.perf_counter() - started}
