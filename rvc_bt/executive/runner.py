@@ -19,7 +19,7 @@ from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.executive.robot_link import RobotLink
 from rvc_bt.executive.snapshot import SnapshotStream
 from rvc_bt.log import get_logger
-from rvc_bt.transport.codec import Frame, RobotState
+from rvc_bt.transport.codec import Frame, RobotCommand, RobotState
 
 _log = get_logger("executive")
 
@@ -45,7 +45,8 @@ class Executive:
     def __init__(self, root: py_trees.behaviour.Behaviour, link: DeviceLink, robot: RobotLink,
                  on_frame: Callable[[Frame, RobotState], None], snapshots: SnapshotStream | None,
                  entries: Callable[[], dict], frame_rate_hz: float, lockstep: bool = True,
-                 state_timeout_s: float = 5.0) -> None:
+                 state_timeout_s: float = 5.0,
+                 on_tick: Callable[[int, RobotState, RobotCommand | None, dict], None] | None = None) -> None:
         self.root = root
         self.link = link
         self.robot = robot
@@ -55,6 +56,7 @@ class Executive:
         self.frame_period_s = 1.0 / frame_rate_hz
         self.lockstep = lockstep
         self.state_timeout_s = state_timeout_s
+        self.on_tick = on_tick  # e.g. the recorder: (tick, state, command sent, entries) after every tick
         self.ticks = 0
         self._last_frame_seq = -1
 
@@ -88,9 +90,12 @@ class Executive:
                     self.on_frame(frame, state)
                 tree.tick()
                 self.ticks += 1
-                self.robot.flush()
+                command = self.robot.flush()
+                entries = self.entries()
                 if self.snapshots is not None:
-                    self.snapshots.maybe_publish(self.ticks, state.stamp_s, self.entries())
+                    self.snapshots.maybe_publish(self.ticks, state.stamp_s, entries)
+                if self.on_tick is not None:
+                    self.on_tick(self.ticks, state, command, entries)
                 if self.root.status == py_trees.common.Status.SUCCESS:
                     status, reason = "success", "the tree succeeded"
                     break
