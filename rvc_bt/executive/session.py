@@ -42,6 +42,7 @@ class TrialOptions:
     tree: LoadedTree
     seed: int = 0
     goal_px: tuple[float, float] | None = None
+    goal_from_console: bool = False  # wait for a click in the console instead of choosing a goal
     realtime: bool = False
     transport: TransportConfig | None = None  # None: start the embedded simulator
     listen: tuple[str, ...] = ()  # embedded mode: where viewers (watch, console) can connect
@@ -67,8 +68,8 @@ def _needs(tree: LoadedTree, what: str) -> bool:
 
 
 def parse_goal(text: str | None) -> tuple[float, float] | None:
-    """`X,Y` in pixels → (x, y); UsageError naming the flag otherwise."""
-    if text is None:
+    """`X,Y` in pixels → (x, y); None for no goal or `console`; UsageError naming the flag otherwise."""
+    if text is None or text == "console":
         return None
     try:
         u, v = (float(part) for part in text.split(","))
@@ -135,7 +136,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
             u, v = context.goal_px
             if not (0 <= u < camera.width and 0 <= v < camera.height):
                 raise UsageError(f"--goal {u:g},{v:g}: off the {camera.width}x{camera.height} image")
-        elif embedded and frame is not None:
+        elif embedded and frame is not None and not options.goal_from_console:
             tip = context.perception.tip
             if tip is None or tip.uv_px is None:
                 raise UsageError("no goal given and the needle tip is not visible in the first frame")
