@@ -88,3 +88,14 @@ def test_a_signal_halts_the_trial_and_exits_non_zero(tmp_path: Path, sig: int) -
     assert "interrupted" in stdout
     summary = json.loads(out.read_text())
     assert summary["status"] == "interrupted" and summary["outcome"] == "failure"
+
+
+def test_a_failed_tree_runs_its_abort_policy(tmp_path: Path) -> None:
+    out = tmp_path / "run.json"
+    proc = subprocess.run(_rvc("run", str(ROOT / "tests/run_trees/fail_then_abort.yaml"), "--seed", "24",
+                               "--json", str(out)), capture_output=True, text=True, timeout=240, cwd=ROOT)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    summary = json.loads(out.read_text())
+    assert summary["status"] == "failure"
+    assert "not aligned within 0.5 s" in summary["reason"]
+    assert "abort policy: completed" in summary["reason"]

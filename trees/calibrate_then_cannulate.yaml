@@ -16,3 +16,7 @@ root:
         params: {working_height_mm: 0.4, half_extent_mm: 0.8, grid: 3, max_residual_px: 0.5}
     - include: cannulation.yaml
       name: cannulation
+
+abort:
+  include: abort_policy.yaml
+  name: abort

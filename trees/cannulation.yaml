@@ -62,3 +62,7 @@ root:
         skill: Retract
         name: retract
         params: {speed_mm_s: 0.5, height_mm: 0.5}
+
+abort:
+  include: abort_policy.yaml
+  name: abort

@@ -5,3 +5,7 @@ root:
   include: cannulation.yaml
   name: cannulation_long_hold
   params: {hold_s: 30.0}
+
+abort:
+  include: abort_policy.yaml
+  name: abort

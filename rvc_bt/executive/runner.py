@@ -8,6 +8,7 @@ device, or on Ctrl-C; in every case the running skill is halted and a zero-veloc
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -46,7 +47,8 @@ class Executive:
                  on_frame: Callable[[Frame, RobotState], None], snapshots: SnapshotStream | None,
                  entries: Callable[[], dict], frame_rate_hz: float, lockstep: bool = True,
                  state_timeout_s: float = 5.0,
-                 on_tick: Callable[[int, RobotState, RobotCommand | None, dict], None] | None = None) -> None:
+                 on_tick: Callable[[int, RobotState, RobotCommand | None, dict], None] | None = None,
+                 abort_root: py_trees.behaviour.Behaviour | None = None, abort_budget_s: float = 20.0) -> None:
         self.root = root
         self.link = link
         self.robot = robot
@@ -57,6 +59,9 @@ class Executive:
         self.lockstep = lockstep
         self.state_timeout_s = state_timeout_s
         self.on_tick = on_tick  # e.g. the recorder: (tick, state, command sent, entries) after every tick
+        self.abort_root = abort_root
+        self.abort_budget_s = abort_budget_s
+        self.abort_status: str | None = None
         self.ticks = 0
         self._last_frame_seq = -1
 
@@ -79,23 +84,10 @@ class Executive:
         state: RobotState | None = None
         try:
             while True:
-                state = self.link.wait_state(last_seq, self.state_timeout_s)
+                state = self._tick(tree, self.root, last_seq)
                 last_seq = state.seq
                 if start_stamp is None:
                     start_stamp = state.stamp_s
-                self.robot.begin_tick(state)
-                frame = self._frame_for(state)
-                if frame is not None and frame.seq > self._last_frame_seq:
-                    self._last_frame_seq = frame.seq
-                    self.on_frame(frame, state)
-                tree.tick()
-                self.ticks += 1
-                command = self.robot.flush()
-                entries = self.entries()
-                if self.snapshots is not None:
-                    self.snapshots.maybe_publish(self.ticks, state.stamp_s, entries)
-                if self.on_tick is not None:
-                    self.on_tick(self.ticks, state, command, entries)
                 if self.root.status == py_trees.common.Status.SUCCESS:
                     status, reason = "success", "the tree succeeded"
                     break
@@ -113,24 +105,85 @@ class Executive:
         except DeviceError as exc:
             status, reason = "device_lost", str(exc)
         finally:
-            self._halt(state)
+            last_seq = self._halt(state, last_seq)
+        if status in ("failure", "interrupted", "timeout") and self.abort_root is not None and state is not None:
+            self.abort_status = self._run_abort(last_seq)
+            reason += f"; abort policy: {self.abort_status}"
         duration = 0.0 if state is None or start_stamp is None else state.stamp_s - start_stamp
         _log.info("run_finished", status=status, reason=reason, ticks=self.ticks, duration_s=round(duration, 3))
         return RunOutcome(status, reason, self.ticks, duration, time.monotonic() - started_wall)
 
-    def _halt(self, state: RobotState | None) -> None:
-        """Stop whatever runs (terminate → zero velocity) and send that zero for the next step."""
+    def _tick(self, tree: py_trees.trees.BehaviourTree, root: py_trees.behaviour.Behaviour,
+              last_seq: int) -> RobotState:
+        """One control step: next state, its frame, one tree tick, one command, snapshot, hook."""
+        state = self.link.wait_state(last_seq, self.state_timeout_s)
+        self.robot.begin_tick(state)
+        frame = self._frame_for(state)
+        if frame is not None and frame.seq > self._last_frame_seq:
+            self._last_frame_seq = frame.seq
+            self.on_frame(frame, state)
+        tree.tick()
+        self.ticks += 1
+        command = self.robot.flush()
+        entries = self.entries()
+        if self.snapshots is not None:
+            self.snapshots.maybe_publish(self.ticks, state.stamp_s, entries, root=root)
+        if self.on_tick is not None:
+            self.on_tick(self.ticks, state, command, entries)
+        return state
+
+    def _run_abort(self, last_seq: int) -> str:
+        """Tick the abort policy (e.g. retract if safe, else hold) until it ends; a second Ctrl-C stops it."""
+        assert self.abort_root is not None
+        _log.warning("abort_policy_start")
+        tree = py_trees.trees.BehaviourTree(self.abort_root)
+        start: float | None = None
+        outcome = "did not finish"
+        try:
+            while True:
+                state = self._tick(tree, self.abort_root, last_seq)
+                last_seq = state.seq
+                start = state.stamp_s if start is None else start
+                if self.abort_root.status == py_trees.common.Status.SUCCESS:
+                    outcome = "completed"
+                    break
+                if self.abort_root.status == py_trees.common.Status.FAILURE:
+                    outcome = f"failed ({self.abort_root.feedback_message or 'see the snapshot'})"
+                    break
+                if state.stamp_s - start > self.abort_budget_s:
+                    outcome = f"stopped after {self.abort_budget_s:.0f} s"
+                    break
+        except KeyboardInterrupt:
+            outcome = "interrupted"
+        except DeviceError as exc:
+            outcome = f"device lost ({exc})"
+        finally:
+            if self.abort_root.status == py_trees.common.Status.RUNNING:
+                self.abort_root.stop(py_trees.common.Status.INVALID)
+            with contextlib.suppress(DeviceError, KeyboardInterrupt):
+                nxt = self.link.wait_state(last_seq, min(1.0, self.state_timeout_s))
+                self.robot.begin_tick(nxt)
+                self.robot.stop("abort policy ended")
+                self.robot.flush()
+        _log.warning("abort_policy_end", outcome=outcome)
+        return outcome
+
+    def _halt(self, state: RobotState | None, last_seq: int) -> int:
+        """Stop whatever runs (terminate → zero velocity) and send that zero for the next step.
+
+        Returns the seq of the last state answered, so an abort policy continues from the next one.
+        """
         if self.root.status == py_trees.common.Status.RUNNING:
             self.root.stop(py_trees.common.Status.INVALID)
         if state is None:
-            return
+            return last_seq
         try:
             nxt = self.link.wait_state(state.seq, min(1.0, self.state_timeout_s))
         except (DeviceError, KeyboardInterrupt):
-            return
+            return last_seq
         self.robot.begin_tick(nxt)
         self.robot.stop("run ended")
         self.robot.flush()
         if self.snapshots is not None:
             self.snapshots.maybe_publish(self.ticks, nxt.stamp_s, self.entries(), force=True)
-
+        return nxt.seq

@@ -125,8 +125,9 @@ def run_trial(options: TrialOptions) -> TrialResult:
                           tracker=TipTracker(), contact_detector=NccContactDetector(),
                           puncture_detector=puncture_detector, goal_px=options.goal_px,
                           latest_goal=link.goals.latest)
-        for node in options.tree.root.iterate():
-            node.setup(context=context)
+        for top in (options.tree.root, options.tree.abort):
+            for node in top.iterate() if top is not None else ():
+                node.setup(context=context)
         pipeline = PerceptionPipeline(context)
         first = link.wait_state(-1, 20.0)
         frame = link.wait_frame(first.stamp_s, 20.0)
@@ -144,7 +145,8 @@ def run_trial(options: TrialOptions) -> TrialResult:
             _log.info("goal_chosen", goal_px=[round(c, 1) for c in context.goal_px], source="vein picker")
         snapshots = SnapshotStream(options.tree.root, link.publish_snapshot, trial_id, options.tree.name)
         executive = Executive(options.tree.root, link, robot, pipeline, snapshots, context.entries,
-                              frame_rate_hz=camera.frame_rate_hz, lockstep=not options.realtime)
+                              frame_rate_hz=camera.frame_rate_hz, lockstep=not options.realtime,
+                              abort_root=options.tree.abort)
         outcome = executive.run(options.max_duration_s)
         metrics: dict[str, Any] = {}
         if truth is not None:

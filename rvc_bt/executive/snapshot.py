@@ -60,18 +60,23 @@ class SnapshotStream:
         self._last_sent_wall = 0.0
         self.sent = 0
 
-    def snapshot(self, tick: int, stamp_s: float, entries: dict[str, Any], changed: bool) -> dict[str, Any]:
+    def snapshot(self, tick: int, stamp_s: float, entries: dict[str, Any], changed: bool,
+                 root: py_trees.behaviour.Behaviour | None = None) -> dict[str, Any]:
+        top = root if root is not None else self.root
         return {"version": SNAPSHOT_VERSION, "trial_id": self.trial_id, "tree": self.tree_name, "tick": tick,
-                "stamp_s": stamp_s, "changed": changed, "nodes": describe_tree(self.root), "entries": entries}
+                "stamp_s": stamp_s, "changed": changed, "phase": "abort" if top is not self.root else "main",
+                "nodes": describe_tree(top), "entries": entries}
 
-    def maybe_publish(self, tick: int, stamp_s: float, entries: dict[str, Any], force: bool = False) -> bool:
-        """Publish when the tree changed or the heartbeat is due; returns whether it published."""
-        signature = tuple((str(n.id), n.status.value, n.feedback_message) for n in self.root.iterate())
+    def maybe_publish(self, tick: int, stamp_s: float, entries: dict[str, Any], force: bool = False,
+                      root: py_trees.behaviour.Behaviour | None = None) -> bool:
+        """Publish when the tree (or `root`, e.g. the abort policy) changed or the heartbeat is due."""
+        top = root if root is not None else self.root
+        signature = tuple((str(n.id), n.status.value, n.feedback_message) for n in top.iterate())
         changed = signature != self._last_signature
         now = time.monotonic()
         if not (force or changed or now - self._last_sent_wall >= self.heartbeat_s):
             return False
-        self._publish(self.snapshot(tick, stamp_s, entries, changed))
+        self._publish(self.snapshot(tick, stamp_s, entries, changed, top))
         self._last_signature = signature
         self._last_sent_wall = now
         self.sent += 1

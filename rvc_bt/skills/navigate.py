@@ -93,7 +93,7 @@ class Navigate(Skill):
             ctx.shared["navigated_stamp_s"] = ctx.now_s
             return py_trees.common.Status.SUCCESS
         if ctx.now_s - self._started_s > self.params.timeout_s:
-            self.feedback_message = f"not aligned within {self.params.timeout_s:.0f} s"
+            self.feedback_message = f"not aligned within {self.params.timeout_s:g} s"
             return py_trees.common.Status.FAILURE
         target = np.array([self._target_xy[0], self._target_xy[1], self._height_m])
         off_plane = abs(float(ctx.kinematics().tip_m[2]) - self._height_m) > 5e-6

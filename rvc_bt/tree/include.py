@@ -16,7 +16,7 @@ from rvc_bt.tree.source import Loc, Problem, YList, YMap, load_source
 from rvc_bt.tree.spec import KINDS
 
 SUPPORTED_VERSIONS = (1,)
-TOP_KEYS = ("version", "name", "params", "root")
+TOP_KEYS = ("version", "name", "params", "root", "abort")
 _WHOLE = re.compile(r"^\$\{([A-Za-z_][A-Za-z0-9_]*)\}$")
 _PART = re.compile(r"\$\{([^}]*)\}")
 
@@ -24,10 +24,11 @@ _PART = re.compile(r"\$\{([^}]*)\}")
 class Document:
     """One loaded file: its display name, its declared params, and its (include-expanded) root node."""
 
-    def __init__(self, path: Path, name: str, root: Any) -> None:
+    def __init__(self, path: Path, name: str, root: Any, abort: Any = None) -> None:
         self.path = path
         self.name = name
         self.root = root
+        self.abort = abort  # the abort policy's node (None when the file has none)
 
 
 def load_document(path: Path, problems: list[Problem], params: YMap | None = None,
@@ -63,7 +64,16 @@ def load_document(path: Path, problems: list[Problem], params: YMap | None = Non
     if values is not None:
         root = _substitute(root, values, data.value_loc("root"), "root", problems)
     root = _expand(root, "root", path, (*chain, path.resolve()), problems)
-    return Document(path, name, root) if ok else None
+    abort = data.get("abort")
+    if abort is not None:
+        if not isinstance(abort, YMap):
+            problems.append(Problem(data.value_loc("abort"), "abort",
+                                    f"expected a node mapping (e.g. `skill: Retract`), got {_type(abort)}"))
+            return None
+        if values is not None:
+            abort = _substitute(abort, values, data.value_loc("abort"), "abort", problems)
+        abort = _expand(abort, "abort", path, (*chain, path.resolve()), problems)
+    return Document(path, name, root, abort) if ok else None
 
 
 def _type(value: Any) -> str:

@@ -31,6 +31,7 @@ class CheckedTree:
     name: str
     spec: NodeSpec | None
     problems: list[Problem]
+    abort_spec: NodeSpec | None = None
 
 
 @dataclass
@@ -42,6 +43,7 @@ class LoadedTree:
     root: Behaviour
     nodes: dict[str, Behaviour]
     specs: NodeSpec
+    abort: Behaviour | None = None  # the abort policy, run when the tree fails or is interrupted
 
     def spec(self, name: str) -> NodeSpec:
         """The spec of the node named `name` (KeyError if none)."""
@@ -64,7 +66,14 @@ def check_tree(path: Path, overrides: Sequence[str] = (), registry: Registry | N
         return CheckedTree(Path(path), Path(path).stem, None, sorted(problems, key=_sort_key))
     problems.extend(apply_overrides(doc.root, overrides, registry, Loc(Path(path), 1, 1)))
     spec = Validator(registry, problems).tree(doc.root)
-    return CheckedTree(Path(path), doc.name, spec, sorted(problems, key=_sort_key))
+    abort_spec = Validator(registry, problems).tree(doc.abort, "abort") if doc.abort is not None else None
+    if spec is not None and abort_spec is not None:
+        names = {s.name for s in spec.walk()}
+        for node in abort_spec.walk():
+            if node.name in names:
+                problems.append(Problem(node.loc, node.path, f"duplicate node name {node.name!r}: the abort policy "
+                                                             "and the tree share one namespace"))
+    return CheckedTree(Path(path), doc.name, spec, sorted(problems, key=_sort_key), abort_spec)
 
 
 def load_tree(path: Path, overrides: Sequence[str] = (), registry: Registry | None = None) -> LoadedTree:
@@ -75,4 +84,5 @@ def load_tree(path: Path, overrides: Sequence[str] = (), registry: Registry | No
         raise TreeError("\n".join(str(p) for p in checked.problems) or f"{path}:1:1: the tree did not load")
     nodes: dict[str, Behaviour] = {}
     root = build(checked.spec, registry, nodes)
-    return LoadedTree(path=Path(path), name=checked.name, root=root, nodes=nodes, specs=checked.spec)
+    abort = build(checked.abort_spec, registry, nodes) if checked.abort_spec is not None else None
+    return LoadedTree(path=Path(path), name=checked.name, root=root, nodes=nodes, specs=checked.spec, abort=abort)
