@@ -1,0 +1,139 @@
+// Drive the rvc-bt web console in Debian's headless Chromium (playwright-core; no browser download).
+//
+//   node console_check.mjs --url URL --shots DIR goal U,V     click original-frame pixel (U, V), wait
+//                                                              until the tree's navigation has run
+//   node console_check.mjs --url URL --shots DIR estop        engage the e-stop, then reset it
+//
+// Prints one JSON object on stdout (what tests/test_console.py asserts on); screenshots go to DIR.
+import { chromium } from "playwright-core";
+import fs from "node:fs";
+import path from "node:path";
+
+const CHROMIUM = process.env.RVC_CHROMIUM || "/usr/bin/chromium";
+const ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+              "--disable-sync", "--no-first-run"];
+
+function parse(argv) {
+  const out = { url: null, shots: ".", mode: null, goal: null, timeoutS: 120 };
+  for (let i = 0; i < argv.length; i++) {
+    const a = argv[i];
+    if (a === "--url") out.url = argv[++i];
+    else if (a === "--shots") out.shots = argv[++i];
+    else if (a === "--timeout") out.timeoutS = Number(argv[++i]);
+    else if (a === "goal") { out.mode = "goal"; out.goal = argv[++i].split(",").map(Number); }
+    else if (a === "estop") out.mode = "estop";
+    else throw new Error(`unknown argument ${a}`);
+  }
+  if (!out.url || !out.mode) throw new Error("usage: --url URL [--shots DIR] goal U,V | estop");
+  return out;
+}
+
+// Grey-level statistics of what the feed canvas shows (a blank canvas has spread 0).
+async function canvasStats(page) {
+  return page.evaluate(() => {
+    const c = document.getElementById("feed");
+    const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+    let n = 0, sum = 0, sum2 = 0;
+    const levels = new Set();
+    for (let i = 0; i < d.length; i += 4 * 7) {
+      const g = 0.299 * d[i] + 0.587 * d[i + 1] + 0.114 * d[i + 2];
+      n++; sum += g; sum2 += g * g; levels.add(Math.round(g));
+    }
+    const mean = sum / n;
+    return { width: c.width, height: c.height, mean, std: Math.sqrt(Math.max(sum2 / n - mean * mean, 0)),
+             levels: levels.size, framesDrawn: window.rvcConsole.framesDrawn };
+  });
+}
+
+async function nodeStatus(page, name) {
+  return page.evaluate((n) => {
+    const s = window.rvcConsole.status;
+    const node = s && s.snapshot && s.snapshot.nodes.find((x) => x.name === n);
+    return node ? { status: node.status, message: node.message } : null;
+  }, name);
+}
+
+async function waitFor(page, fn, arg, timeoutS, what) {
+  try {
+    await page.waitForFunction(fn, arg, { timeout: timeoutS * 1000, polling: 100 });
+  } catch (err) {
+    throw new Error(`timed out after ${timeoutS} s waiting for ${what}`);
+  }
+}
+
+async function main() {
+  const opt = parse(process.argv.slice(2));
+  fs.mkdirSync(opt.shots, { recursive: true });
+  const shot = (name) => page.screenshot({ path: path.join(opt.shots, `${name}.png`), fullPage: true });
+  const browser = await chromium.launch({ executablePath: CHROMIUM, headless: true, args: ARGS });
+  const page = await browser.newPage({ viewport: { width: 1500, height: 900 } });
+  const consoleErrors = [];
+  page.on("pageerror", (err) => consoleErrors.push(String(err)));
+  page.on("console", (m) => { if (m.type() === "error") consoleErrors.push(m.text()); });
+  page.on("dialog", (d) => d.accept());  // the e-stop reset asks for confirmation
+  const result = { mode: opt.mode, consoleErrors };
+  try {
+    await page.goto(opt.url);
+    await waitFor(page, () => window.rvcConsole.framesDrawn > 10 && window.rvcConsole.status
+                   && window.rvcConsole.status.snapshot, null, 60, "frames and a tree snapshot");
+    result.canvas = await canvasStats(page);
+    if (opt.mode === "goal") {
+      await waitFor(page, () => {
+        const s = window.rvcConsole.status;
+        return s.snapshot.nodes.some((n) => n.status === "RUNNING" && /waiting for a goal/.test(n.message));
+      }, null, 60, "WaitForGoal to wait for a click");
+      await shot("1-waiting");
+      const [u, v] = opt.goal;
+      // Where original-frame pixel (u, v) is on screen: the canvas is shown scaled.
+      const at = await page.evaluate(([u, v]) => {
+        const c = document.getElementById("feed");
+        const r = c.getBoundingClientRect();
+        return { x: r.left + ((u + 0.5) * r.width) / c.width, y: r.top + ((v + 0.5) * r.height) / c.height,
+                 scale: r.width / c.width };
+      }, [u, v]);
+      result.displayScale = at.scale;
+      await page.mouse.click(at.x, at.y);
+      await waitFor(page, () => window.rvcConsole.lastGoal !== null, null, 10, "the goal to be published");
+      result.goalSent = await page.evaluate(() => window.rvcConsole.lastGoal);
+      await page.waitForTimeout(1500);
+      await shot("2-navigating");
+      await waitFor(page, () => {
+        const s = window.rvcConsole.status;
+        const n = s && s.snapshot && s.snapshot.nodes.find((x) => x.name === "navigate");
+        return n && (n.status === "SUCCESS" || n.status === "FAILURE");
+      }, null, opt.timeoutS, "the navigate node to finish");
+      result.navigate = await nodeStatus(page, "navigate");
+      result.trajectoryPoints = await page.evaluate(() => window.rvcConsole.history.filter((p) => p.tip).length);
+      await shot("3-arrived");
+    } else {
+      await shot("1-before-estop");
+      await page.click("#estop");
+      await waitFor(page, () => {
+        const s = window.rvcConsole.status;
+        return s.robot && s.robot.mode === "estopped";
+      }, null, 20, "the robot to report estopped");
+      result.estopBadge = await page.textContent("#estop-state");
+      result.robotBadge = await page.textContent("#robot");
+      await page.waitForTimeout(500);
+      await shot("2-estopped");
+      await page.click("#estop-reset");
+      await waitFor(page, () => {
+        const s = window.rvcConsole.status;
+        return s.estop && !s.estop.engaged && s.robot && s.robot.mode !== "estopped";
+      }, null, 20, "the e-stop reset to reach the robot");
+      result.robotAfterReset = await page.evaluate(() => window.rvcConsole.status.robot.mode);
+      await shot("3-reset");
+    }
+    result.ok = true;
+  } catch (err) {
+    result.ok = false;
+    result.error = String(err.message || err);
+    await shot("failure").catch(() => {});
+  } finally {
+    await browser.close();
+  }
+  process.stdout.write(JSON.stringify(result) + "\n");
+  process.exit(result.ok ? 0 : 1);
+}
+
+main().catch((err) => { process.stderr.write(String(err.stack || err) + "\n"); process.exit(2); });
