@@ -10,8 +10,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "rvc_bt"
-# Evaluation and offline data generation may read ground truth; the `sim` command launches the simulator.
-ALLOWED = ("rvc_bt/bench/", "rvc_bt/evaluation/", "rvc_bt/datasets/", "rvc_bt/commands/sim.py")
+# Evaluation and offline data generation may read ground truth; the `sim` command launches the simulator;
+# the recorder writes the truth topic to the file (for reports) and never hands it to the executive.
+ALLOWED = ("rvc_bt/bench/", "rvc_bt/evaluation/", "rvc_bt/datasets/", "rvc_bt/recording/", "rvc_bt/report/",
+           "rvc_bt/commands/sim.py")
 # The key table itself names the truth key.
 TRUTH_KEY_DEFINITION = ("rvc_bt/transport/keys.py",)
 
