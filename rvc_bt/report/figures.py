@@ -1,0 +1,132 @@
+"""PNG figures of one trial in the style of the paper's Fig. 3, and of its detector scores.
+
+`trial_figure`: XY navigation trajectory with the goal, 3D trajectory, the insertion seen from the side,
+extra Z travel after contact and after puncture, error to goal over time, tip speed during navigation and
+insertion. `scores_figure`: NCC drop and p(puncture) over time with their thresholds and the events.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on these machines
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from rvc_bt.report.series import NCC_GAMMA_DEFAULT, PUNCTURE_THRESHOLD_DEFAULT, TrialSeries  # noqa: E402
+
+_EVENT_STYLE = {"contact": ("tab:orange", "true contact"), "puncture": ("tab:red", "true puncture"),
+                "contact_detected": ("tab:orange", "contact detected"),
+                "puncture_detected": ("tab:red", "puncture detected"), "navigated": ("tab:green", "navigated"),
+                "double_puncture": ("magenta", "double puncture (true)"),
+                "tissue_damage": ("black", "tissue damage (true)")}
+_PHASE_COLOR = {"navigate": "tab:blue", "lower": "tab:orange", "insert": "tab:red", "infuse": "tab:purple",
+                "retract": "tab:gray"}
+
+
+def _mark_events(ax: plt.Axes, s: TrialSeries, kinds: tuple[str, ...]) -> None:
+    for kind in kinds:
+        if kind in s.events:
+            color, label = _EVENT_STYLE[kind]
+            ax.axvline(s.events[kind], color=color, ls="--" if kind.endswith("_detected") else "-", lw=1,
+                       label=label)
+
+
+def trial_figure(s: TrialSeries, path: Path) -> Path:
+    """Write the Fig. 3-style overview of one trial to `path` (PNG) and return it."""
+    fig = plt.figure(figsize=(16, 9), constrained_layout=True)
+    grid = fig.add_gridspec(2, 4)
+    um = 1e6
+    phases = np.array(s.phase)
+    later = np.flatnonzero(~np.isin(phases, ("", "navigate")))
+    nav = np.arange(len(phases)) < (later[0] if later.size else len(phases))  # up to the end of navigation
+    working = np.isin(phases, ("lower", "insert", "infuse"))  # lowering to the end of the hold
+    # (a) XY navigation trajectory with the goal
+    ax = fig.add_subplot(grid[0, 0])
+    ax.plot(s.tip_m[nav, 0] * 1e3, s.tip_m[nav, 1] * 1e3, color="tab:blue", lw=1.2, label="tip (navigation)")
+    ax.plot(s.tip_m[0, 0] * 1e3, s.tip_m[0, 1] * 1e3, "o", color="k", ms=4, label="start")
+    if s.goal_m is not None:
+        ax.plot(s.goal_m[0] * 1e3, s.goal_m[1] * 1e3, "*", color="tab:green", ms=14, label="goal")
+    ax.set(xlabel="x (mm)", ylabel="y (mm)", title="XY navigation trajectory")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7)
+    # (b) 3D trajectory coloured by phase
+    ax3 = fig.add_subplot(grid[0, 1], projection="3d")
+    for name in dict.fromkeys(s.phase):
+        mask = np.array([p == name for p in s.phase])
+        ax3.plot(s.tip_m[mask, 0] * 1e3, s.tip_m[mask, 1] * 1e3, s.tip_m[mask, 2] * 1e3, ".", ms=1.5,
+                 color=_PHASE_COLOR.get(name, "k"), label=name or "before")
+    ax3.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title="3D trajectory")
+    ax3.legend(fontsize=6, markerscale=5)
+    # (c) the insertion from the side: z against x around contact and puncture
+    ax = fig.add_subplot(grid[0, 2])
+    t_contact = s.events.get("contact", s.events.get("contact_detected"))
+    side = working & (s.t_s >= (t_contact - 1.0 if t_contact is not None else s.t_s[0]))
+    ax.plot(s.tip_m[side, 0] * 1e3, s.tip_m[side, 2] * um, color="tab:red", lw=1.2, label="tip")
+    for kind, marker in (("contact", "o"), ("puncture", "X"), ("contact_detected", "s"),
+                         ("puncture_detected", "D")):
+        if kind in s.events:
+            i = int(np.argmin(np.abs(s.t_s - s.events[kind])))
+            color, label = _EVENT_STYLE[kind]
+            ax.plot(s.tip_m[i, 0] * 1e3, s.tip_m[i, 2] * um, marker, color=color, mfc="none"
+                    if kind.endswith("_detected") else color, label=label)
+    ax.set(xlabel="x (mm)", ylabel="z (µm)", title="Insertion, side view")
+    ax.legend(fontsize=7)
+    # (d) extra Z travel after contact and after puncture
+    ax = fig.add_subplot(grid[0, 3])
+    for kind, color in (("contact", "tab:orange"), ("puncture", "tab:red")):
+        extra = s.extra_z_um(kind, until_s=float(s.t_s[working][-1]) if working.any() else None)
+        if extra is not None:
+            ax.plot(extra[0], extra[1], color=color, label=f"after true {kind}")
+            detected = s.events.get(f"{kind}_detected")
+            over = s.overshoot_um(kind)
+            if detected is not None and over is not None:
+                ax.plot(detected - s.events[kind], over, "o", color=color,
+                        label=f"{kind} detected: {over:.1f} µm")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set(xlabel="time after event (s)", ylabel="extra z travel (µm)",
+           title="Extra Z travel after events (until retraction)")
+    ax.legend(fontsize=7)
+    # (e) error to goal over time
+    ax = fig.add_subplot(grid[1, 0:2])
+    err = s.error_to_goal_um()
+    if err is not None:
+        ax.semilogy(s.t_s, np.maximum(err, 0.1), color="tab:blue")
+    _mark_events(ax, s, ("navigated", "contact", "contact_detected", "puncture", "puncture_detected",
+                        "double_puncture", "tissue_damage"))
+    ax.set(xlabel="time (s)", ylabel="XY error to goal (µm)", title="Error to goal")
+    ax.legend(fontsize=7)
+    # (f) tip speed during navigation and insertion
+    ax = fig.add_subplot(grid[1, 2:4])
+    speed = s.speed_mm_s()
+    for name in dict.fromkeys(s.phase):
+        mask = np.array([p == name for p in s.phase])
+        ax.plot(s.t_s[mask], speed[mask], ".", ms=2, color=_PHASE_COLOR.get(name, "k"), label=name or "before")
+    ax.set(xlabel="time (s)", ylabel="tip speed (mm/s)", title="Tip speed by phase")
+    ax.legend(fontsize=7, markerscale=4)
+    fig.suptitle(f"{s.name}: trial overview (tip from {s.source})")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def scores_figure(s: TrialSeries, path: Path, gamma: float = NCC_GAMMA_DEFAULT,
+                  puncture_threshold: float = PUNCTURE_THRESHOLD_DEFAULT) -> Path:
+    """Write NCC drop and p(puncture) over time, with thresholds and events, to `path` (PNG)."""
+    fig, (a, b) = plt.subplots(2, 1, figsize=(12, 6), sharex=True, constrained_layout=True)
+    a.plot(s.scores_t_s, s.ncc_drop, color="tab:orange", label="NCC drop")
+    a.axhline(gamma, color="k", ls=":", label=f"γ = {gamma:g}")
+    _mark_events(a, s, ("contact", "contact_detected"))
+    a.set(ylabel="NCC drop", title="Contact detector (paper eqs. 1–2)")
+    a.legend(fontsize=7)
+    b.plot(s.scores_t_s, s.p_puncture, color="tab:red", label="p(puncture)")
+    b.axhline(puncture_threshold, color="k", ls=":", label=f"threshold {puncture_threshold:g}")
+    _mark_events(b, s, ("puncture", "puncture_detected", "double_puncture"))
+    b.set(xlabel="time (s)", ylabel="p(puncture)", ylim=(-0.05, 1.05), title="Puncture CNN")
+    b.legend(fontsize=7)
+    fig.suptitle(f"{s.name}: detector scores")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
