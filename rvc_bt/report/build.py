@@ -9,14 +9,16 @@ from typing import Any
 from rvc_bt.recording.reader import read_recording
 from rvc_bt.report.compare import comparison, trial_numbers
 from rvc_bt.report.figures import scores_figure, trial_figure
-from rvc_bt.report.series import trial_series
+from rvc_bt.report.series import TrialSeries, trial_series
 
 
 def build_report(recordings: list[Path], out_dir: Path) -> dict[str, Any]:
     """Write `<name>_trial.png`, `<name>_scores.png` per recording and, for two or more, `comparison.png`
     and `summary.json` into `out_dir`; return the summary (blocks; about a second per recording)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    series, files, incomplete = [], [], []
+    series: list[TrialSeries] = []
+    files: list[str] = []
+    incomplete: list[str] = []
     for path in recordings:
         rec = read_recording(path)
         if not rec.complete:

@@ -8,11 +8,11 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from rvc_bt.report.series import TrialSeries  # noqa: E402
-from rvc_bt.stats import summarize  # noqa: E402
+from rvc_bt.report.series import TrialSeries
+from rvc_bt.stats import summarize
 
 
 def trial_numbers(s: TrialSeries) -> dict[str, Any]:

@@ -12,10 +12,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only: no display on these machines
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from rvc_bt.report.series import NCC_GAMMA_DEFAULT, PUNCTURE_THRESHOLD_DEFAULT, TrialSeries  # noqa: E402
+from rvc_bt.report.series import NCC_GAMMA_DEFAULT, PUNCTURE_THRESHOLD_DEFAULT, TrialSeries
 
 _EVENT_STYLE = {"contact": ("tab:orange", "true contact"), "puncture": ("tab:red", "true puncture"),
                 "contact_detected": ("tab:orange", "contact detected"),

@@ -1,0 +1,126 @@
+"""`bench_latency`: frame arrival → command published, inside one executive process, with and without a
+puncture-CNN inference in the tick.
+
+`LatencyProbe` stamps each frame as it arrives on the executive's Zenoh session (its own subscriber) and,
+from the Executive's `on_tick` hook (called right after the tick's command went out), the tick that first
+processed that frame. A tick ran the CNN when the puncture detector's `update` was called in it.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from rvc_bt.stats import summarize
+from rvc_bt.transport.codec import PREFIX_BYTES, RobotCommand, RobotState
+from rvc_bt.transport.keys import Keys
+
+_PREFIX = struct.Struct("<4sHHI")
+
+
+class _CountedDetector:
+    """Delegates to the puncture detector and counts `update` calls (one per CNN inference)."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+        self.calls = 0
+
+    def update(self, *args: Any, **kwargs: Any) -> Any:
+        self.calls += 1
+        return self._inner.update(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
+class LatencyProbe:
+    """Collects frame→command latencies (ms); attach with `probe.attach(link, context, trial_id)`."""
+
+    def __init__(self) -> None:
+        self.plain_ms: list[float] = []
+        self.cnn_ms: list[float] = []
+        self._arrivals: dict[int, float] = {}
+        self._lock = threading.Lock()
+        self._sub: Any = None
+        self._context: Any = None
+        self._counter: _CountedDetector | None = None
+        self._last_seq = -1
+        self._last_calls = 0
+
+    def attach(self, link: Any, context: Any, _trial_id: str) -> Any:
+        """The run_trial `attach` hook: subscribe to frames on the trial's session; return `on_tick`."""
+        self.listen(link.session, link.keys)
+        self._context = context
+        if context.puncture_detector is not None:
+            self._counter = _CountedDetector(context.puncture_detector)
+            context.puncture_detector = self._counter
+        return self.on_tick
+
+    def listen(self, session: zenoh.Session, keys: Keys) -> None:
+        self._sub = session.declare_subscriber(keys.frame, self._on_frame)
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        now = time.perf_counter()
+        payload = sample.payload.to_bytes()
+        try:
+            header_len = _PREFIX.unpack_from(payload, 0)[3]
+            seq = int(json.loads(payload[PREFIX_BYTES:PREFIX_BYTES + header_len])["seq"])
+        except (struct.error, ValueError, KeyError, TypeError):
+            return
+        with self._lock:
+            self._arrivals[seq] = now
+
+    def on_tick(self, _tick: int, _state: RobotState, _command: RobotCommand | None, _entries: dict) -> None:
+        """After each tick's command: if this tick processed a new frame, record arrival → now."""
+        now = time.perf_counter()
+        frame = self._context.perception.frame if self._context is not None else None
+        calls = self._counter.calls if self._counter is not None else 0
+        cnn = calls > self._last_calls
+        self._last_calls = calls
+        if frame is None or frame.seq == self._last_seq:
+            return
+        self._last_seq = frame.seq
+        with self._lock:
+            arrived = self._arrivals.pop(frame.seq, None)
+        if arrived is not None:
+            (self.cnn_ms if cnn else self.plain_ms).append((now - arrived) * 1e3)
+
+    def close(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+
+    def summary(self) -> dict[str, Any]:
+        return {"frame_to_command_ms": summarize(self.plain_ms), "frame_to_command_cnn_ms": summarize(self.cnn_ms)}
+
+
+def bench_latency(seed: int, tree: Path, trials: int = 1) -> dict[str, Any]:
+    """Run `trials` lockstep trials in this process with a LatencyProbe attached; p50/p99 with and without CNN.
+
+    Needs `TrialOptions.attach` (the hook `run_trial` calls before the loop; see docs/recording.md).
+    """
+    from rvc_bt.executive.session import TrialOptions, run_trial
+    from rvc_bt.tree.load import load_tree
+
+    probe = LatencyProbe()
+    loaded = load_tree(tree, [])
+    started = time.monotonic()
+    outcomes = []
+    try:
+        for i in range(trials):
+            options = TrialOptions(tree=loaded if i == 0 else load_tree(tree, []), seed=seed + i)
+            options.attach = probe.attach  # type: ignore[attr-defined]
+            outcomes.append(run_trial(options).outcome.status)
+            probe.close()
+    finally:
+        probe.close()
+    out = probe.summary()
+    out.update({"trials": trials, "seed": seed, "tree": str(tree), "outcomes": outcomes,
+                "wall_s": time.monotonic() - started})
+    return out

@@ -1,0 +1,56 @@
+"""`rvc-bt replay RECORDING`: print the tree at chosen times, or republish the trial over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+from pathlib import Path
+
+from rvc_bt.errors import UsageError
+from rvc_bt.transport.session import TransportConfig, add_transport_arguments
+
+NAME = "replay"
+HELP = "step through a recorded trial (tree at any time) or republish its frames, states and snapshots"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recording", type=Path, help="trial recording (.mcap)")
+    parser.add_argument("--at", type=float, action="append", default=[], metavar="T",
+                        help="print the tree T seconds into the trial (repeatable); no republishing")
+    parser.add_argument("--step", type=float, metavar="S", help="print the tree every S seconds; no republishing")
+    parser.add_argument("--speed", type=float, default=1.0, help="republish speed (2 = twice as fast)")
+    add_transport_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rvc_bt.recording.reader import read_recording
+    from rvc_bt.replay.player import render_tree, republish, tree_at
+    from rvc_bt.transport.keys import Keys
+    from rvc_bt.transport.session import open_session
+
+    if args.speed <= 0:
+        raise UsageError(f"replay: --speed must be > 0, got {args.speed}")
+    if args.step is not None and args.step <= 0:
+        raise UsageError(f"replay: --step must be > 0, got {args.step}")
+    rec = read_recording(args.recording)
+    if not rec.complete:
+        print(f"note: {args.recording} was cut short; replaying up to its last flushed data")
+    times = list(args.at)
+    if args.step is not None:
+        n = int(rec.duration_s / args.step) + 1
+        times += [i * args.step for i in range(n)]
+    if times:
+        for t in sorted(times):
+            snap = tree_at(rec, t)
+            print(f"--- t = {t:.2f} s ---")
+            print(render_tree(snap) if snap else "(no snapshot yet)")
+        return 0
+    session = open_session(TransportConfig.from_args(args))
+    try:
+        counts = republish(rec, session, Keys(args.ns), threading.Event(), args.speed, wait_for_subscriber_s=2.0)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        session.close()
+    print(f"republished {counts['frame']} frames, {counts['state']} states, {counts['snapshot']} snapshots")
+    return 0
