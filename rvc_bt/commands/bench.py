@@ -7,8 +7,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-from rvc_bt.errors import NotAvailableError
-
 NAME = "bench"
 HELP = "benchmarks: mpc (controller), sim (simulator speed), trials, latency"
 
@@ -21,6 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizon", type=int, default=10, help="mpc: horizon length in control steps")
     parser.add_argument("--duration", type=float, default=10.0, help="sim: simulated seconds to run")
     parser.add_argument("--trials", type=int, default=200, help="trials: number of simulated eyes")
+    parser.add_argument("--tree", type=Path, default=Path("trees/cannulation.yaml"),
+                        help="trials/latency: the tree to run (default trees/cannulation.yaml)")
+    parser.add_argument("--motion", help="trials: eye motion AMPLITUDE_UM,FREQ_HZ")
+    parser.add_argument("--out", type=Path, default=Path("bench-trials"),
+                        help="trials: directory for every trial's JSON summary and recording")
+    parser.add_argument("--workers", type=int, help="trials: parallel trials (default: the number of cores)")
+    parser.add_argument("--no-record", action="store_true", help="trials: do not record each trial")
 
 
 def _print_stat(name: str, stat: dict[str, Any], unit: str) -> None:
@@ -50,8 +55,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"Simulator (lockstep, rendering, over Zenoh): realtime factor {summary['realtime_factor']:.1f}, "
               f"{summary['frames_per_s']:.0f} frames/s")
         ok = True
+    elif args.which == "trials":
+        from rvc_bt.bench.trials import bench_trials, trials_ok, trials_table
+
+        summary = bench_trials(args.trials, args.seed, args.tree, args.motion, args.out, workers=args.workers,
+                               record=not args.no_record)
+        print(trials_table(summary))
+        ok = trials_ok(summary)
     else:
-        raise NotAvailableError(f"`bench {args.which}` needs the executive (issues 6 and 7); not built yet")
+        from rvc_bt.bench.latency import bench_latency
+
+        summary = bench_latency(args.seed, args.tree)
+        _print_stat("frame_to_command_ms", summary["frame_to_command_ms"], "ms")
+        _print_stat("with CNN", summary["frame_to_command_cnn_ms"], "ms")
+        ok = True
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + "\n")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import time
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion", help="embedded simulator only: eye motion AMPLITUDE_UM,FREQ_HZ")
     parser.add_argument("--max-duration", type=float, default=60.0, help="time budget in seconds (default 60)")
     parser.add_argument("--json", type=Path, help="write the run summary as JSON to this file")
+    parser.add_argument("--record", type=Path, metavar="F",
+                        help="record the trial to this MCAP file (default: recordings/TREE_seedN_TIME.mcap)")
+    parser.add_argument("--no-record", action="store_true", help="do not record the trial")
     add_transport_arguments(parser)
 
 
@@ -60,7 +64,32 @@ def run(args: argparse.Namespace) -> int:
                            listen=tuple(args.listen), ns=args.ns, goal_from_console=args.goal == "console",
                            calibration_file=args.calibration, weights_file=args.weights,
                            max_duration_s=args.max_duration, motion=args.motion)
-    result = run_trial(options)
+    recording: Path | None = None
+    attachment = None
+    if not args.no_record:
+        from rvc_bt.recording.attach import RecordingAttachment
+
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        recording = args.record or Path("recordings") / f"{tree.name}_seed{args.seed}_{stamp}.mcap"
+        recording.parent.mkdir(parents=True, exist_ok=True)
+        attachment = RecordingAttachment(recording, {"seed": args.seed, "tree": str(args.tree)})
+        options.attach = attachment
+    summary: dict[str, Any] = {}
+    try:
+        result = run_trial(options)
+        summary = _summary(args, tree, result, recording)
+    finally:
+        if attachment is not None:
+            attachment.close(summary or None)
+    _print(summary)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0 if summary["outcome"] == "success" else 1
+
+
+def _summary(args: argparse.Namespace, tree: Any, result: Any, recording: Path | None) -> dict[str, Any]:
+    """DESIGN.md's `run` keys (plus status, reason, goal and wall time)."""
     m = result.metrics
     procedure_ok = procedure_succeeded(result.outcome.success, m, _inserts(tree))
     summary = {
@@ -78,20 +107,22 @@ def run(args: argparse.Namespace) -> int:
         "double_puncture": m.get("double_puncture"),
         "tissue_damage": m.get("tissue_damage"),
         "rcm_error_max_um": m.get("rcm_error_max_um"),
-        "recording": None,
+        "recording": str(recording) if recording is not None else None,
         "wall_s": result.outcome.wall_s,
     }
-    print(f"{summary['outcome'].upper()}: {result.outcome.reason}")
+    return summary
+
+
+def _print(summary: dict[str, Any]) -> None:
+    print(f"{summary['outcome'].upper()}: {summary['reason']}")
     print(f"  goal {summary['goal_px']}  XY error {_fmt(summary['xy_error_um'], 'µm')}  "
           f"contact overshoot {_fmt(summary['contact_overshoot_um'], 'µm')}  "
           f"puncture overshoot {_fmt(summary['puncture_overshoot_um'], 'µm')}")
     print(f"  duration {summary['duration_s']:.1f} s simulated ({summary['wall_s']:.1f} s wall)  "
           f"RCM max {_fmt(summary['rcm_error_max_um'], 'µm')}  double puncture {summary['double_puncture']}  "
           f"tissue damage {summary['tissue_damage']}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + "\n")
-    return 0 if procedure_ok else 1
+    if summary["recording"]:
+        print(f"  recording {summary['recording']}")
 
 
 def procedure_succeeded(tree_succeeded: bool, metrics: dict[str, Any], inserts: bool) -> bool:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import subprocess
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,9 @@ class TrialOptions:
     motion: str | None = None
     latency_steps: int = 1  # the simulated robot applies a command one control step after it arrives
     sim_args: list[str] = field(default_factory=list)
+    # Called once the devices and context exist (e.g. a RecordingAttachment or a LatencyProbe); returns an
+    # on_tick hook (tick, state, command, entries) or None.
+    attach: Callable[[DeviceLink, Context, str], Callable[..., None] | None] | None = None
 
 
 @dataclass
@@ -143,10 +147,11 @@ def run_trial(options: TrialOptions) -> TrialResult:
                 raise UsageError("no goal given and the needle tip is not visible in the first frame")
             context.goal_px = pick_goal(frame.image, tip.uv_px)
             _log.info("goal_chosen", goal_px=[round(c, 1) for c in context.goal_px], source="vein picker")
+        on_tick = options.attach(link, context, trial_id) if options.attach is not None else None
         snapshots = SnapshotStream(options.tree.root, link.publish_snapshot, trial_id, options.tree.name)
         executive = Executive(options.tree.root, link, robot, pipeline, snapshots, context.entries,
                               frame_rate_hz=camera.frame_rate_hz, lockstep=not options.realtime,
-                              abort_root=options.tree.abort)
+                              abort_root=options.tree.abort, on_tick=on_tick)
         outcome = executive.run(options.max_duration_s)
         metrics: dict[str, Any] = {}
         if truth is not None:
