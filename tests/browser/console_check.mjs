@@ -1,8 +1,9 @@
 // Drive the rvc-bt web console in Debian's headless Chromium (playwright-core; no browser download).
 //
-//   node console_check.mjs --url URL --shots DIR goal U,V     click original-frame pixel (U, V), wait
-//                                                              until the tree's navigation has run
-//   node console_check.mjs --url URL --shots DIR estop        engage the e-stop, then reset it
+//   node console_check.mjs --url URL --shots DIR [--until NODE] goal U,V
+//       click original-frame pixel (U, V), then wait until tree node NODE (default navigate) has finished
+//   node console_check.mjs --url URL --shots DIR estop
+//       engage the e-stop, reset it, abort, reset again
 //
 // Prints one JSON object on stdout (what tests/test_console.py asserts on); screenshots go to DIR.
 import { chromium } from "playwright-core";
@@ -14,12 +15,13 @@ const ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking"
               "--disable-sync", "--no-first-run"];
 
 function parse(argv) {
-  const out = { url: null, shots: ".", mode: null, goal: null, timeoutS: 120 };
+  const out = { url: null, shots: ".", mode: null, goal: null, timeoutS: 120, until: "navigate" };
   for (let i = 0; i < argv.length; i++) {
     const a = argv[i];
     if (a === "--url") out.url = argv[++i];
     else if (a === "--shots") out.shots = argv[++i];
     else if (a === "--timeout") out.timeoutS = Number(argv[++i]);
+    else if (a === "--until") out.until = argv[++i];
     else if (a === "goal") { out.mode = "goal"; out.goal = argv[++i].split(",").map(Number); }
     else if (a === "estop") out.mode = "estop";
     else throw new Error(`unknown argument ${a}`);
@@ -97,12 +99,13 @@ async function main() {
       result.goalSent = await page.evaluate(() => window.rvcConsole.lastGoal);
       await page.waitForTimeout(1500);
       await shot("2-navigating");
-      await waitFor(page, () => {
+      await waitFor(page, (name) => {
         const s = window.rvcConsole.status;
-        const n = s && s.snapshot && s.snapshot.nodes.find((x) => x.name === "navigate");
+        const n = s && s.snapshot && s.snapshot.nodes.find((x) => x.name === name);
         return n && (n.status === "SUCCESS" || n.status === "FAILURE");
-      }, null, opt.timeoutS, "the navigate node to finish");
+      }, opt.until, opt.timeoutS, `the ${opt.until} node to finish`);
       result.navigate = await nodeStatus(page, "navigate");
+      result.until = await nodeStatus(page, opt.until);
       result.trajectoryPoints = await page.evaluate(() => window.rvcConsole.history.filter((p) => p.tip).length);
       await shot("3-arrived");
     } else {
@@ -123,6 +126,15 @@ async function main() {
       }, null, 20, "the e-stop reset to reach the robot");
       result.robotAfterReset = await page.evaluate(() => window.rvcConsole.status.robot.mode);
       await shot("3-reset");
+      await page.click("#abort");
+      await waitFor(page, () => {
+        const s = window.rvcConsole.status;
+        return s.robot && s.robot.mode === "estopped" && s.estop && s.estop.source === "console:abort";
+      }, null, 20, "the abort (an e-stop from console:abort) to reach the robot");
+      result.abortBadge = await page.textContent("#estop-state");
+      await shot("4-aborted");
+      await page.click("#estop-reset");
+      await waitFor(page, () => window.rvcConsole.status.robot.mode !== "estopped", null, 20, "the second reset");
     }
     result.ok = true;
   } catch (err) {

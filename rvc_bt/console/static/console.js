@@ -212,14 +212,16 @@ function plot(id, key, color, fixed) {
   const pts = state.history.filter((p) => p[key] !== null && p[key] !== undefined);
   g.fillStyle = "#7c838c"; g.font = "10px sans-serif";
   if (!pts.length) { g.fillText("no readings yet", 8, 14); return; }
-  const t1 = pts[pts.length - 1].t, t0 = t1 - PLOT_WINDOW_S;
+  const t1 = pts[pts.length - 1].t, t0 = Math.max(t1 - PLOT_WINDOW_S, pts[0].t);
+  const span = Math.max(t1 - t0, 1.0);
   const shown = pts.filter((p) => p.t >= t0);
   let lo = fixed ? fixed[0] : Math.min(0, ...shown.map((p) => p[key]));
   let hi = fixed ? fixed[1] : Math.max(0.1, ...shown.map((p) => p[key]));
   if (hi - lo < 1e-6) { hi = lo + 1; }
-  const X = (t) => ((t - t0) / PLOT_WINDOW_S) * (c.width - 30) + 28;
+  const X = (t) => ((t - t0) / span) * (c.width - 30) + 28;
   const Y = (v) => c.height - 12 - ((v - lo) / (hi - lo)) * (c.height - 22);
   g.fillText(hi.toFixed(2), 0, 12); g.fillText(lo.toFixed(2), 0, c.height - 12);
+  g.fillText(`${t0.toFixed(1)} s`, 28, c.height - 1);
   g.fillText(`${shown[shown.length - 1][key].toFixed(3)} @ ${t1.toFixed(1)} s`, c.width - 110, 12);
   g.strokeStyle = color; g.lineWidth = 1.5; g.beginPath();
   shown.forEach((p, i) => (i ? g.lineTo(X(p.t), Y(p[key])) : g.moveTo(X(p.t), Y(p[key]))));
