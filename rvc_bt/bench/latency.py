@@ -115,7 +115,7 @@ def bench_latency(seed: int, tree: Path, trials: int = 1) -> dict[str, Any]:
     try:
         for i in range(trials):
             options = TrialOptions(tree=loaded if i == 0 else load_tree(tree, []), seed=seed + i)
-            options.attach = probe.attach  # type: ignore[attr-defined]
+            options.attach = probe.attach
             outcomes.append(run_trial(options).outcome.status)
             probe.close()
     finally:
