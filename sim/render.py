@@ -25,9 +25,44 @@ from sim.scene import EyeScene
 MARGIN_PX = 64  # eye shifts up to this many pixels (~0.47 mm) are a cheap crop; beyond, a warp
 SUBPIXEL_PHASES = 4  # eye shifts are rounded to 1/4 px
 LUMEN_HIDDEN_M = 45e-6
-INDENT_FULL_DEPTH_M = 80e-6
+INDENT_SCALE_M = 4e-6  # dimple strength 1.5·(1 − exp(−depth/scale))
+INDENT_WIDEN = 2.5  # dimple radius 1.3 r + this × depth
 SHAFT_SHADOW_PIECES = 1  # the retina's curvature bends the shaft's shadow by < 2 px: one piece will do
 SHADOW_BASE_SIGMA_PX = 0.6
+BOW_PIECES = 8  # a bowed tip segment is drawn as this many straight pieces
+BOW_MIN_M = 1e-6  # below this lateral bow the tip segment is drawn straight (one piece)
+
+
+def _bow_shape(s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Lateral bow along the tip segment (0 at the elbow and the pinned tip): clamped at the rigid elbow
+    bend, pinned at the tip, so the bend concentrates toward the tip; peak 1."""
+    return np.asarray(s * np.sin(np.pi * s) / 0.5792, np.float64)
+
+
+_S_FINE = np.linspace(0.0, 1.0, 2001)
+# ∫ w'(s)² ds of the bow shape: the arc-length excess of a bow of amplitude a over chord c is a²·J/(2c).
+_BOW_J = float(np.trapezoid(np.gradient(_bow_shape(_S_FINE), _S_FINE) ** 2, _S_FINE))
+
+
+def bow_points(elbow_m: NDArray[np.float64], tip_m: NDArray[np.float64], length_m: float | None,
+               side: int) -> tuple[NDArray[np.float64], float]:
+    """Points (BOW_PIECES+1, 3) of the tip segment bowed sideways to keep `length_m`, and the bow (m).
+
+    A stuck tip with the elbow still descending shortens the elbow–tip chord c; a thin needle takes up
+    the excess length L − c by buckling out of its vertical plane: amplitude a = sqrt(2c(L − c)/J).
+    """
+    chord = tip_m - elbow_m
+    c = float(np.linalg.norm(chord))
+    horiz = math.hypot(float(chord[0]), float(chord[1]))
+    if length_m is None or c <= 0.0 or horiz < 1e-9 or length_m <= c:
+        return np.stack([elbow_m, tip_m]), 0.0
+    amp = math.sqrt(2.0 * c * (length_m - c) / _BOW_J)
+    if amp < BOW_MIN_M:
+        return np.stack([elbow_m, tip_m]), 0.0
+    lateral = np.array([-chord[1] / horiz, chord[0] / horiz, 0.0]) * (1.0 if side >= 0 else -1.0)
+    s = np.linspace(0.0, 1.0, BOW_PIECES + 1)
+    pts = elbow_m[None, :] + s[:, None] * chord[None, :] + (amp * _bow_shape(s))[:, None] * lateral[None, :]
+    return pts, amp
 _BLOOD_BGR = np.array([30.0, 30.0, 110.0], np.float32)
 _METAL_BGR = np.array([0.97, 0.98, 1.0], np.float32)
 
@@ -44,6 +79,10 @@ class NeedleRenderState:
     tip_in_lumen: bool = False
     # (vein index, x_m, y_m, depth_m): vein pressed down at (x, y) in the eye frame (as EyeScene queries).
     indentation: tuple[int, float, float, float] | None = None
+    # Unloaded elbow→tip length. When the actual elbow–tip distance is shorter (the tip is stuck while the
+    # elbow keeps coming down), the tip segment bows sideways to keep its length; None: always straight.
+    tip_length_m: float | None = None
+    bow_side: int = 1  # +1: bows to the left of the elbow→tip direction seen from above, -1: to the right
 
 
 def _check_needle(needle: NeedleRenderState) -> None:
@@ -162,7 +201,15 @@ class MicroscopeRenderer:
             da = tip_len + (1.0 - span[0]) * shaft_len
             db = tip_len + (1.0 - span[1]) * shaft_len
             chain.append((a, b, needle.shaft_radius_m, needle.shaft_radius_m, da, db))
-        chain.append((elbow, tip, needle.shaft_radius_m, needle.tip_radius_m, tip_len, 0.0))
+        pts, _ = bow_points(elbow, tip, needle.tip_length_m, needle.bow_side)
+        n = len(pts) - 1
+        seg = [float(np.linalg.norm(pts[i + 1] - pts[i])) for i in range(n)]
+        left = tip_len if n == 1 else float(sum(seg))  # arc length from each point to the tip
+        for i in range(n):
+            ra = needle.shaft_radius_m + (i / n) * (needle.tip_radius_m - needle.shaft_radius_m)
+            rb = needle.shaft_radius_m + ((i + 1) / n) * (needle.tip_radius_m - needle.shaft_radius_m)
+            chain.append((pts[i], pts[i + 1], ra, rb, left, max(left - seg[i], 0.0) if i < n - 1 else 0.0))
+            left -= seg[i]
         return chain
 
     def _draw_needle(self, frame: NDArray[np.uint8], needle: NeedleRenderState) -> None:
@@ -240,12 +287,13 @@ class MicroscopeRenderer:
         index, x_m, y_m, depth_m = needle.indentation
         if not 0 <= index < len(self.scene.veins):
             raise UsageError(f"render: indentation vein index {index} outside 0..{len(self.scene.veins) - 1}")
-        strength = float(np.clip(depth_m / INDENT_FULL_DEPTH_M, 0.0, 1.5))
+        # Saturating: a few micrometres of dimple already read (the wall stretches thin and darkens).
+        strength = 1.5 * (1.0 - math.exp(-max(depth_m, 0.0) / INDENT_SCALE_M))
         if strength <= 0.0:
             return
         cam = self.camera
         _, r_m, _ = self.scene.veins[index].closest(np.array([x_m, y_m]))
-        radius_px = (1.3 * r_m + 0.8 * depth_m) * cam.px_per_m
+        radius_px = (1.3 * r_m + INDENT_WIDEN * depth_m) * cam.px_per_m
         u, v = cam.project(np.array([x_m + offset[0], y_m + offset[1]]))
         half = math.ceil(2.2 * radius_px) + 2
         x0, y0 = round(u) - half, round(v) - half

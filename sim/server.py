@@ -72,7 +72,7 @@ class SimRig:
     def _physics_at(self, t_sim_s: float, stamp_s: float) -> tuple[TissueStep, Array, Array]:
         offset = self.motion.offset_m(t_sim_s)
         needle = self.robot.needle()
-        physics = self.tissue.step(needle.tip_m - offset, stamp_s)
+        physics = self.tissue.step(needle.tip_m - offset, stamp_s, tip_axis=needle.tip_m - needle.elbow_m)
         return physics, physics.tip_m + offset, offset
 
     def camera_info(self) -> CameraInfo:
@@ -100,7 +100,9 @@ class SimRig:
         image = self.renderer.render(
             NeedleRenderState(holder_m=needle.holder_m, elbow_m=needle.elbow_m, tip_m=self._tip_m,
                               shaft_radius_m=SHAFT_RADIUS_M, tip_radius_m=TIP_RADIUS_M,
-                              tip_in_lumen=physics.tip_in_lumen, indentation=physics.indentation),
+                              tip_in_lumen=physics.tip_in_lumen, indentation=physics.indentation,
+                              tip_length_m=float(np.linalg.norm(needle.tip_m - needle.elbow_m)),
+                              bow_side=physics.bow_side),
             self.frame_seq, retina_offset_m=self._offset_m if self.motion.enabled else None)
         cam = self.camera
         return Frame(seq=self.frame_seq, stamp_s=float(stamp_s), width=cam.width_px, height=cam.height_px,

@@ -6,7 +6,12 @@ own frame (the server subtracts the eye motion first). States:
 - ``free``: the tip follows the nominal tip until it goes below the scene surface → CONTACT.
 - ``contact`` (vein upper wall) / ``retina_contact`` (bare retina): the tip sticks at the contact point;
   needle and tissue are springs in series, F = k_series·(nominal − contact)·(−n) and the tissue is
-  indented by F/k_tissue. F ≥ the vein's puncture force → PUNCTURE; on bare retina F > ~3 mN or a lateral
+  indented by F/k_tissue. The needle takes up F/k_needle by bending: the renderer bows the tip segment
+  sideways (side per eye and vein, `TissueStep.bow_side`); once that deflection passes the static
+  friction (`stick_deflection_m`) the tip skids forward along the projected needle axis (when `step` is
+  given it), a fraction of the excess deflection, up to `skid_max_m`.
+  F ≥ the vein's puncture force → PUNCTURE (the tip pops to the nominal tip: the bow relaxes); on bare
+  retina F > ~3 mN or a lateral
   drag > ~20 µm → TISSUE DAMAGE. A vein met far off-centre (|d| > 0.8 r) is ``sliding``: the tip slides off
   beside the vein (no puncture) and may then touch the retina.
 - ``in_lumen``: the tip follows the nominal tip, clamped inside the lumen; pulling back up exits (free).
@@ -67,6 +72,9 @@ class TissueParams:
     slide_off_fraction: float = 0.8
     lower_wall_puncture_factor: float = 1.0
     lumen_margin: float = 0.95  # a clamped tip stays this fraction of the lumen radius from the axis
+    stick_deflection_m: float = 4e-6  # needle deflection (F/k_needle) the static friction holds
+    skid_fraction: float = 0.3  # then the tip skids forward this fraction of the excess deflection
+    skid_max_m: float = 12e-6
 
 
 @dataclass(frozen=True)
@@ -95,6 +103,8 @@ class TissueStep:
     vein: int | None
     events: tuple[TissueEvent, ...]
     indentation: tuple[int, float, float, float] | None  # (vein, x_m, y_m, depth_m) for the renderer
+    bow_side: int = 1  # which side (+1 left of the needle axis seen from above, -1 right) the tip segment bows
+    skid_m: float = 0.0  # how far the stuck tip has skidded forward along the needle axis
 
     @property
     def tip_in_lumen(self) -> bool:
@@ -182,6 +192,9 @@ class TissueModel:
                                    for _ in self._veins]
         # No vein top is higher than a diameter above the retina (+ margin for the retina's curvature).
         self._clearance_m = 2.0 * max((float(np.max(v.radii_m)) for v in self._veins), default=0.0) + 20e-6
+        # A thin needle buckles out of its plane to one side; which one depends on the eye and the vein.
+        sides = np.where(rng.random(len(self._veins) + 1) < 0.5, -1, 1)
+        self._bow_sides = [int(v) for v in sides]  # last entry: bare retina
         self.reset()
 
     def reset(self) -> None:
@@ -191,6 +204,8 @@ class TissueModel:
         self._vein: int | None = None
         self._prev_nominal: Array | None = None
         self._tip: Array | None = None
+        self._axis_xy: Array | None = None
+        self._skid_m = 0.0
 
     # -- helpers --------------------------------------------------------------------------------------
 
@@ -215,14 +230,25 @@ class TissueModel:
     def _retina_contact(self, point: Array) -> _Contact:
         return _Contact(point, self._retina_normal(point), self.params.retina_stiffness_n_m, None)
 
-    def _press(self, nominal: Array, contact: _Contact) -> tuple[Array, float, float, float]:
-        """Spring-in-series response: (actual tip, force, normal push-in of nominal, lateral drag)."""
+    def _press(self, nominal: Array, contact: _Contact, skid: bool = True) -> tuple[Array, float, float, float]:
+        """Spring-in-series response: (actual tip, force, normal push-in of nominal, lateral drag).
+
+        The tip sits at the indented contact point, skidded forward along the needle axis once the
+        needle's deflection F/k_needle passes what the static friction holds.
+        """
         delta = nominal - contact.point_m
         along = float(delta @ contact.normal)
         push = max(0.0, -along)
         drag = float(np.linalg.norm(delta - along * contact.normal))
         force = self._k_series(contact.k_tissue) * push
         tip = contact.point_m - contact.normal * (force / contact.k_tissue)
+        p = self.params
+        excess = force / p.needle_stiffness_n_m - p.stick_deflection_m
+        self._skid_m = min(p.skid_max_m, p.skid_fraction * excess) if excess > 0.0 else 0.0
+        if not skid:
+            self._skid_m = 0.0
+        elif self._axis_xy is not None and self._skid_m > 0.0:
+            tip = tip + self._skid_m * self._axis_xy
         return tip, force, push, drag
 
     def _clamp_in_lumen(self, vein: int, nominal: Array) -> Array:
@@ -236,9 +262,19 @@ class TissueModel:
 
     # -- the step -------------------------------------------------------------------------------------
 
-    def step(self, nominal_tip_m: Array, stamp_s: float) -> TissueStep:
-        """Advance the interaction to the nominal tip of this step (eye frame); returns the actual tip."""
+    def step(self, nominal_tip_m: Array, stamp_s: float, tip_axis: Array | None = None) -> TissueStep:
+        """Advance the interaction to the nominal tip of this step (eye frame); returns the actual tip.
+
+        `tip_axis` (the needle's elbow→tip direction) gives the stuck tip a direction to skid in; without
+        it the tip only sticks.
+        """
         nominal = np.asarray(nominal_tip_m, dtype=float)
+        self._axis_xy = None
+        if tip_axis is not None:
+            a = np.array([float(tip_axis[0]), float(tip_axis[1]), 0.0])
+            n = float(np.linalg.norm(a))
+            self._axis_xy = a / n if n > 1e-9 else None
+        self._skid_m = 0.0
         events: list[TissueEvent] = []
         force = 0.0
         tip = nominal.copy()
@@ -258,12 +294,15 @@ class TissueModel:
             tip = self._through(nominal)
         contact = self._contact
         if contact is not None and contact.vein is not None and self.state in ("contact", "lower_wall"):
-            depth = float(np.linalg.norm(tip - contact.point_m))
+            depth = force / contact.k_tissue
             indentation = (contact.vein, float(contact.point_m[0]), float(contact.point_m[1]), depth)
         self._prev_nominal = nominal
         self._tip = tip
+        stuck = self.state in ("contact", "retina_contact")
+        side_of = self._vein if self._vein is not None else len(self._veins)
         return TissueStep(tip_m=tip, state=self.state, force_n=force, vein=self._vein, events=tuple(events),
-                          indentation=indentation)
+                          indentation=indentation, bow_side=self._bow_sides[side_of],
+                          skid_m=self._skid_m if stuck else 0.0)
 
     def _from_free(self, nominal: Array, stamp_s: float, events: list[TissueEvent]) -> tuple[Array, float]:
         if float(nominal[2]) - float(self.eye.retina_height_m(nominal[0], nominal[1])) > self._clearance_m:
@@ -370,7 +409,7 @@ class TissueModel:
         if float((nominal - contact.point_m) @ contact.normal) > 0.0:  # back into the lumen
             self.state, self._contact = "in_lumen", None
             return self._in_lumen(nominal, stamp_s, events)
-        tip, force, _, _ = self._press(nominal, contact)
+        tip, force, _, _ = self._press(nominal, contact, skid=False)
         geo = self._veins[contact.vein]
         if force >= self.params.lower_wall_puncture_factor * geo.puncture_force_n:
             self.state, self._contact = "through", None
