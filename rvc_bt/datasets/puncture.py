@@ -4,9 +4,11 @@ Each clip is one insertion on a randomized eye: the tip is placed just above a v
 until the tissue reports contact, held a moment, then inserted along the needle-tip axis. Kinds:
 ``puncture`` (insert until the vein pops, then a few frames more), ``no_puncture`` (stop pushing below the
 vein's puncture force and hold), ``contact_only`` (hold after contact). A frame is labelled 1 from the first
-frame at or after the truth puncture event. Frames are stored as uint8 grayscale crops around the TRUE tip
-plus a per-clip bias and per-frame jitter of a few pixels (the tracker's error at inference), with extra
-per-clip blur, gain and noise on top of the eye's own randomized appearance.
+frame at or after the truth puncture event. Frames are stored as uint8 grayscale crops centred where the
+executive will centre them: on the tip found by the real `TipTracker` (prior: kinematics through the prior
+calibration), so its glitches and its lag when the tip vanishes into the lumen are in the data; 20 % of
+clips (and frames the tracker loses) use the TRUE tip instead. A per-clip bias and per-frame jitter of a
+few pixels come on top, with extra per-clip blur, gain and noise over the eye's own randomized look.
 
 Storage: one `clips.npz` (crops, labels, per-clip tables) and `manifest.json` (seed, counts, SHA-256 over
 the arrays). Deterministic for (seed, clips, crop size). Eye seeds are 1_000_000 + 10_000·seed + i, so
@@ -29,6 +31,8 @@ from numpy.typing import NDArray
 
 from rvc_bt.errors import UsageError
 from rvc_bt.log import get_logger
+from rvc_bt.perception.calibration import CameraRobotCalibration
+from rvc_bt.perception.tip_tracker import TipPrior, TipTracker
 from rvc_bt.puncture.windows import crop_gray
 from sim.server import SimRig, StepOutput
 
@@ -41,7 +45,8 @@ CROP_PX = 64
 DT_S = 1.0 / 60.0
 STATE_CODES = {"free": 0, "contact": 1, "retina_contact": 2, "sliding": 3, "in_lumen": 4, "lower_wall": 5,
                "through": 6}
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+TRACKED_FRACTION = 0.8  # clips cropped around the tracked tip; the rest around the true tip
 _log = get_logger("rvc_bt.datasets.puncture")
 
 
@@ -119,6 +124,7 @@ class ClipPlan:
     force_fraction: float  # no_puncture: stop pushing at this fraction of the vein's puncture force
     post_insert_frames: int  # puncture: frames of further insertion after the pop
     post_frames: int  # frames held still at the end
+    tracked: bool  # crop around the TipTracker's tip (else the true tip)
     crop_bias_px: tuple[float, float]
     jitter_px: float
     blur_sigma_px: float
@@ -128,7 +134,8 @@ class ClipPlan:
 
 def draw_plan(rng: np.random.Generator, kind: ClipKind, goal_count: int) -> ClipPlan:
     """Draw a clip plan of `kind` on an eye with `goal_count` goal points."""
-    bias = np.clip(rng.normal(0.0, 1.5, 2), -4.0, 4.0)
+    tracked = bool(rng.random() < TRACKED_FRACTION)
+    bias = np.clip(rng.normal(0.0, 0.7 if tracked else 1.5, 2), -4.0, 4.0)
     return ClipPlan(
         kind=kind,
         goal_index=int(rng.integers(0, goal_count)),
@@ -140,8 +147,9 @@ def draw_plan(rng: np.random.Generator, kind: ClipKind, goal_count: int) -> Clip
         force_fraction=float(rng.uniform(0.3, 0.9)) if kind == "no_puncture" else 0.0,
         post_insert_frames=int(rng.integers(1, 9)),
         post_frames=int(rng.integers(6, 16)),
+        tracked=tracked,
         crop_bias_px=(float(bias[0]), float(bias[1])),
-        jitter_px=float(rng.uniform(0.2, 1.0)),
+        jitter_px=float(rng.uniform(0.1, 0.4)) if tracked else float(rng.uniform(0.2, 1.0)),
         blur_sigma_px=float(rng.uniform(0.3, 1.2)) if rng.random() < 0.5 else 0.0,
         gain=float(rng.uniform(0.85, 1.15)),
         noise_sigma=float(rng.uniform(0.0, 4.0)),
@@ -164,8 +172,12 @@ class Clip:
 class _Recorder:
     """Collects a crop and labels on every rendered frame of a clip."""
 
-    def __init__(self, plan: ClipPlan, rng: np.random.Generator, crop_px: int) -> None:
-        self.plan, self.rng, self.crop_px = plan, rng, crop_px
+    def __init__(self, plan: ClipPlan, rng: np.random.Generator, crop_px: int, driver: RigDriver) -> None:
+        self.plan, self.rng, self.crop_px, self.driver = plan, rng, crop_px, driver
+        cam = driver.rig.camera
+        self.calibration = CameraRobotCalibration.prior(cam.width_px, cam.height_px, cam.px_per_mm)
+        self.tracker = TipTracker()
+        self.tracker_lost = 0
         self.crops: list[NDArray[np.uint8]] = []
         self.labels: list[int] = []
         self.states: list[int] = []
@@ -181,6 +193,16 @@ class _Recorder:
             return
         p = self.plan
         u, v = truth["tip_px"]
+        if p.tracked:
+            kin = self.driver.model.kinematics(self.driver.rig.robot.q)
+            cal = self.calibration
+            prior = TipPrior(tuple(float(x) for x in cal.project(kin.tip_m)),  # type: ignore[arg-type]
+                             cal.direction(kin.tip_axis))
+            estimate = self.tracker.update(out.frame.image, prior)
+            if estimate.uv_px is not None:
+                u, v = estimate.uv_px
+            else:
+                self.tracker_lost += 1
         jitter = self.rng.normal(0.0, p.jitter_px, 2)
         centre = (u + p.crop_bias_px[0] + jitter[0], v + p.crop_bias_px[1] + jitter[1])
         crop = crop_gray(out.frame.image, centre, self.crop_px).astype(np.float32)
@@ -207,7 +229,7 @@ def render_clip(rig: SimRig, plan: ClipPlan, rng: np.random.Generator, crop_px: 
     force_n = float(scene.veins[int(vein_index)].puncture_force_n)
     driver = RigDriver(rig)
     driver.place_tip(np.array([gx, gy, top_m + plan.start_height_m]))
-    rec = _Recorder(plan, rng, crop_px)
+    rec = _Recorder(plan, rng, crop_px, driver)
 
     def run(velocity: Array, steps: int, until: Callable[[StepOutput], bool] | None = None) -> bool:
         for _ in range(steps):
