@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test lint typecheck install clean
+.PHONY: demo test lint typecheck install clean browser-deps
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,13 @@ typecheck: $(STAMP)
 test: lint typecheck
 	$(BIN)/pytest $(PYTEST_ARGS); status=$$?; \
 	  if [ $$status -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$status
+
+# The web console's browser tests: Debian chromium + node, and playwright-core from npm (never a browser
+# download). Without them those tests skip and say why.
+browser-deps:
+	command -v chromium >/dev/null && command -v npm >/dev/null || \
+	  (apt-get update && apt-get install -y --no-install-recommends chromium nodejs npm graphviz)
+	npm ci --prefix tests/browser --no-audit --no-fund
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -76,6 +76,10 @@ class Context:
         if self.perception.contact is not None:
             out["ncc_score"] = _jsonable(self.perception.contact.score)
             out["ncc_drop"] = _jsonable(self.perception.contact.drop)
+            out["ncc_gamma"] = self.contact_detector.settings.gamma
+        roi = getattr(self.contact_detector, "_box", None) if self.contact_detector.armed else None
+        if roi is not None:
+            out["ncc_roi_px"] = list(roi)
         if self.perception.puncture_probability is not None:
             out["p_puncture"] = round(self.perception.puncture_probability, 4)
         return out
