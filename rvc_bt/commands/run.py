@@ -32,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", type=Path, metavar="F",
                         help="record the trial to this MCAP file (default: recordings/TREE_seedN_TIME.mcap)")
     parser.add_argument("--no-record", action="store_true", help="do not record the trial")
+    parser.add_argument("--console", type=int, nargs="?", const=8080, metavar="PORT",
+                        help="also serve the web console on 127.0.0.1:PORT (default 8080) for this trial")
     add_transport_arguments(parser)
 
 
@@ -74,6 +76,15 @@ def run(args: argparse.Namespace) -> int:
         recording.parent.mkdir(parents=True, exist_ok=True)
         attachment = RecordingAttachment(recording, {"seed": args.seed, "tree": str(args.tree)})
         options.attach = attachment
+    console = None
+    if args.console is not None:
+        from rvc_bt.console.app import Console
+        from rvc_bt.devices.embedded_sim import free_loopback_endpoint
+
+        if not options.listen:
+            options.listen = (free_loopback_endpoint(),)
+        console = Console(TransportConfig(connect=options.listen[:1], ns=args.ns), port=args.console).start()
+        print(f"console: {console.url}", flush=True)
     summary: dict[str, Any] = {}
     try:
         result = run_trial(options)
@@ -81,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if attachment is not None:
             attachment.close(summary or None)
+        if console is not None:
+            console.close()
     _print(summary)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
