@@ -31,6 +31,9 @@ class NavigateParams(PluginParams):
     max_lost_frames: int = Field(10, ge=1, le=300, description="fail after this many frames without the tip")
     timeout_s: float = Field(20.0, gt=0, le=300, description="fail when not settled within this time (s)")
     stopped_um_s: float = Field(5.0, gt=0, le=100, description="'stopped' means the tip slower than this (µm/s)")
+    max_disagreement_px: float = Field(4.0, gt=0, le=50,
+                                       description="ignore a tip estimate whose motion since the last accepted one "
+                                                   "differs from the robot's own motion by more than this (px)")
 
 
 class Navigate(Skill):
@@ -53,6 +56,8 @@ class Navigate(Skill):
         self._last_frame_seq = ctx.perception.tip_frame_seq
         self._settled = 0
         self._lost = 0
+        self._rejected = 0
+        self._accepted: tuple[np.ndarray, np.ndarray] | None = None
         self._started_s = ctx.now_s
 
     def _update_target(self) -> float | None:
@@ -67,9 +72,23 @@ class Navigate(Skill):
             self._lost += 1
             self._settled = 0
             return None
-        self._lost = 0
-        error = np.asarray(goal, dtype=float) - np.asarray(p.tip.uv_px, dtype=float)
         tip_then = ctx.model.kinematics(np.asarray(p.frame_q, dtype=float)).tip_m
+        seen = np.asarray(p.tip.uv_px, dtype=float)
+        predicted = np.asarray(ctx.calibration.project(tip_then), dtype=float)
+        # The tracker may jump to the shadow or a vein edge for a frame: its motion must agree with the
+        # robot's own (relative, so an imperfect calibration offset does not matter).
+        if self._accepted is not None:
+            seen0, predicted0 = self._accepted
+            disagreement = float(np.hypot(*((seen - seen0) - (predicted - predicted0))))
+            if disagreement > self.params.max_disagreement_px:
+                self._rejected += 1
+                ctx.shared["nav_rejected_frames"] = self._rejected
+                if self._rejected < self.params.max_lost_frames:
+                    return None
+        self._accepted = (seen, predicted)
+        self._rejected = 0
+        self._lost = 0
+        error = np.asarray(goal, dtype=float) - seen
         seen_xy = ctx.calibration.unproject(ctx.calibration.project(tip_then) + error)
         self._target_xy = np.asarray(seen_xy, dtype=float)
         err_px = float(np.hypot(*error))
