@@ -25,21 +25,30 @@ from sim.scene import EyeScene
 MARGIN_PX = 64  # eye shifts up to this many pixels (~0.47 mm) are a cheap crop; beyond, a warp
 SUBPIXEL_PHASES = 4  # eye shifts are rounded to 1/4 px
 LUMEN_HIDDEN_M = 45e-6
-INDENT_SCALE_M = 4e-6  # dimple strength 1.5·(1 − exp(−depth/scale))
-INDENT_WIDEN = 2.5  # dimple radius 1.3 r + this × depth
+INDENT_SCALE_M = 2e-6  # dimple strength 1.5·(1 − exp(−depth/scale))
+INDENT_WIDEN = 6.0  # dimple radius 1.3 r + this × depth, at most 1.9 r (it stays on the vein)
+INDENT_DARKEN = 0.6  # centre darkening per unit strength
 SHAFT_SHADOW_PIECES = 1  # the retina's curvature bends the shaft's shadow by < 2 px: one piece will do
 SHADOW_BASE_SIGMA_PX = 0.6
 BOW_PIECES = 8  # a bowed tip segment is drawn as this many straight pieces
 BOW_MIN_M = 1e-6  # below this lateral bow the tip segment is drawn straight (one piece)
+BOW_TIP_EXPONENT = 3.0  # bow shape s³·sin(πs): the taper puts the bend near the tip
 
 
-def _bow_shape(s: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Lateral bow along the tip segment (0 at the elbow and the pinned tip): clamped at the rigid elbow
-    bend, pinned at the tip, so the bend concentrates toward the tip; peak 1."""
-    return np.asarray(s * np.sin(np.pi * s) / 0.5792, np.float64)
+def _bow_shape_raw(s: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.asarray(s ** BOW_TIP_EXPONENT * np.sin(np.pi * s), np.float64)
 
 
 _S_FINE = np.linspace(0.0, 1.0, 2001)
+_BOW_PEAK = float(_bow_shape_raw(_S_FINE).max())
+
+
+def _bow_shape(s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Lateral bow along the tip segment, peak 1: 0 at the rigid elbow bend and at the pinned tip. The
+    segment tapers to the tip (bending stiffness ∝ r⁴), so the bend concentrates toward the tip."""
+    return _bow_shape_raw(s) / _BOW_PEAK
+
+
 # ∫ w'(s)² ds of the bow shape: the arc-length excess of a bow of amplitude a over chord c is a²·J/(2c).
 _BOW_J = float(np.trapezoid(np.gradient(_bow_shape(_S_FINE), _S_FINE) ** 2, _S_FINE))
 
@@ -293,14 +302,14 @@ class MicroscopeRenderer:
             return
         cam = self.camera
         _, r_m, _ = self.scene.veins[index].closest(np.array([x_m, y_m]))
-        radius_px = (1.3 * r_m + INDENT_WIDEN * depth_m) * cam.px_per_m
+        radius_px = (1.3 * r_m + min(INDENT_WIDEN * depth_m, 0.6 * r_m)) * cam.px_per_m
         u, v = cam.project(np.array([x_m + offset[0], y_m + offset[1]]))
         half = math.ceil(2.2 * radius_px) + 2
         x0, y0 = round(u) - half, round(v) - half
         size = 2 * half + 1
         gy, gx = np.mgrid[y0:y0 + size, x0:x0 + size].astype(np.float32)
         rho = np.sqrt((gx - u) ** 2 + (gy - v) ** 2) / np.float32(radius_px)
-        darken = 1.0 - 0.5 * strength * np.exp(-(rho ** 2) * 1.5)
+        darken = 1.0 - INDENT_DARKEN * strength * np.exp(-(rho ** 2) * 1.5)
         ring = 0.14 * strength * np.exp(-(((rho - 1.2) / 0.15) ** 2))
         fx0, fy0 = max(x0, 0), max(y0, 0)
         fx1, fy1 = min(x0 + size, cam.width_px), min(y0 + size, cam.height_px)

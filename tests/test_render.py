@@ -300,3 +300,27 @@ def test_render_is_fast(renderer: MicroscopeRenderer) -> None:
     print(f"render median {median_ms:.2f} ms, p20 {p20_ms:.2f} ms")
     # The 20th percentile tracks the render's own cost even when other jobs share the cores.
     assert p20_ms < 5.0
+
+
+def test_stuck_tip_bows_the_tip_segment_sideways(renderer: MicroscopeRenderer, scene: EyeScene) -> None:
+    """Elbow 8 µm lower than the unloaded needle with the tip held: the segment keeps its length by bowing
+    sideways (to the side asked for); the tip pixel stays where the actual tip is."""
+    from sim.render import bow_points
+
+    tip = tip_above_retina(scene, 0.2e-3, -0.1e-3, 5e-6)
+    d = tip - TIP
+    length = float(np.linalg.norm(TIP - ELBOW))
+    down = np.array([0.0, 0.0, 8e-6])
+    pts, amp = bow_points(ELBOW + d - down, tip, length, side=1)
+    assert 15e-6 < amp < 80e-6 and np.allclose(pts[-1], tip) and np.allclose(pts[0], ELBOW + d - down)
+    arc = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+    assert arc == pytest.approx(length, rel=2e-3)  # the bow keeps the segment's length
+    assert np.all(pts[1:-1, 1] - (ELBOW + d)[1] > 0.0)  # side +1: to the left of +X, i.e. +Y
+    straight = NeedleRenderState(HOLDER + d - down, ELBOW + d - down, tip)
+    bowed = dataclasses.replace(straight, tip_length_m=length, bow_side=1)
+    a, b = needle_only(renderer, straight)[..., 1], needle_only(renderer, bowed)[..., 1]
+    u, v = (int(round(c)) for c in scene.camera.project(tip))
+    assert np.abs(a - b)[v - 12:v + 13, u - 30:u - 5].sum() > 500  # the segment moved near the tip
+    assert np.abs(a - b)[v - 2:v + 3, u - 1:u + 2].sum() < 0.2 * np.abs(a)[v - 2:v + 3, u - 1:u + 2].sum() + 30
+    unloaded = dataclasses.replace(needle_at(tip), tip_length_m=length)
+    assert np.array_equal(renderer.render(unloaded, 4), renderer.render(needle_at(tip), 4))  # free: straight

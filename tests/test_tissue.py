@@ -219,3 +219,28 @@ def test_step_is_fast() -> None:
     run(model, path)
     per_step_us = (time.perf_counter() - start) / len(path) * 1e6
     assert per_step_us < 100.0, f"{per_step_us:.1f} µs per step (budget 50 µs; 2x headroom for CI noise)"
+
+
+def test_stuck_tip_skids_forward_along_the_axis_past_static_friction() -> None:
+    model = tissue()
+    axis = np.array([0.9, 0.0, -0.42])
+    path = vertical(0.0, TOP + 5e-6, TOP - 40e-6, step=0.5e-6)
+    steps = [model.step(p, stamp_s=i / 60.0, tip_axis=axis) for i, p in enumerate(path)]
+    p = model.params
+    for s in steps:
+        if s.state != "contact":
+            continue
+        deflection = s.force_n / K_NEEDLE
+        expected = min(p.skid_max_m, p.skid_fraction * max(deflection - p.stick_deflection_m, 0.0))
+        assert s.skid_m == pytest.approx(expected, abs=1e-12)
+        assert s.tip_m[0] == pytest.approx(expected, abs=1e-12)  # forward along +X only, y untouched
+        assert s.tip_m[1] == pytest.approx(0.0, abs=1e-12)
+    assert steps[-1].skid_m > 0.0  # 40 µm of push is past what the friction holds
+    assert next(s for s in steps if s.state == "contact").skid_m == 0.0  # first touch: stuck
+
+
+def test_bow_side_is_seeded_per_eye_and_vein() -> None:
+    sides = {tissue(seed=s).step(np.array([0.0, 0.0, TOP - 1e-6]), 0.0).bow_side for s in range(20)}
+    assert sides == {-1, 1}
+    a, b = tissue(seed=7), tissue(seed=7)
+    assert a.step(np.zeros(3), 0.0).bow_side == b.step(np.zeros(3), 0.0).bow_side

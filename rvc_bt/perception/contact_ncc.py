@@ -24,9 +24,9 @@ from rvc_bt.errors import UsageError
 class NccSettings:
     """γ (relative NCC drop), template and ROI geometry (px), featureless guard (grey levels), debounce."""
 
-    gamma: float = 0.06
-    template_half_px: int = 10  # template is (2h+1) px square, centred on the tip
-    template_back_px: int = 6  # and shifted this far back along the needle (more needle, less fundus)
+    gamma: float = 0.133  # rvc-bt calibrate-contact --runs 8 --seed 0 (seeds 0-7)
+    template_half_px: int = 14  # template is (2h+1) px square, centred on the tip
+    template_back_px: int = 0  # and shifted this far back along the needle (0: the dimple ahead of the tip counts)
     search_margin_px: int = 6  # ROI = template box grown by this on every side
     min_template_std: float = 3.0
     confirm_frames: int = 1
