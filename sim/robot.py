@@ -2,7 +2,10 @@
 
 What a real robot controller does below the wire: one control step of command latency, position /
 velocity / acceleration limits enforced by clipping (and counted), malformed or out-of-order commands
-rejected (and counted), a safe stop when the active command's deadline passes, and a latched e-stop.
+rejected (and counted), a safe stop when the active command's deadline passes, a latched e-stop, and
+command ownership: the first sender of a session owns the robot; commands from any other sender are
+rejected, counted and logged until the owner has been silent past `owner_timeout_s` or is released
+(`release_ownership()`, or the explicit e-stop reset).
 Kinematics come from the same URDF the device serves, through the executive's Pinocchio `RobotModel`.
 Not the place for tissue contact (sim/tissue.py) or for Zenoh (sim/server.py).
 """
@@ -17,6 +20,7 @@ from typing import Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from rvc_bt.log import get_logger
 from rvc_bt.model.description import RobotDescription, ToolFrames
 from rvc_bt.model.robot_model import RobotModel
 from sim.robot_description import (
@@ -31,6 +35,9 @@ from sim.robot_description import (
 Array = NDArray[np.float64]
 RobotMode = Literal["ok", "stopped", "estopped"]
 CONTROL_PERIOD_S = 1.0 / 60.0
+OWNER_TIMEOUT_S = 0.5  # device time an owner may stay silent before another sender may take over
+_FOREIGN_LOG_EVERY = 60  # log the first foreign command of a sender, then every 60th
+_log = get_logger("sim.robot")
 
 
 class JointCommand(Protocol):
@@ -44,6 +51,12 @@ class JointCommand(Protocol):
 
     @property
     def dq(self) -> Sequence[float]: ...
+
+
+def _sender_of(command: object) -> str:
+    """The command's sender name (codec.RobotCommand.sender); "" when the command carries none."""
+    sender = getattr(command, "sender", "")
+    return sender if isinstance(sender, str) else repr(sender)
 
 
 @dataclass
@@ -86,11 +99,16 @@ def sim_description(spec: NeedleRobotSpec | None = None) -> RobotDescription:
 class SimRobot:
     """Joint-velocity-controlled robot integrated at the control period; not thread-safe (one owner)."""
 
-    def __init__(self, spec: NeedleRobotSpec | None = None, dt_s: float = CONTROL_PERIOD_S) -> None:
+    def __init__(self, spec: NeedleRobotSpec | None = None, dt_s: float = CONTROL_PERIOD_S,
+                 owner_timeout_s: float = OWNER_TIMEOUT_S) -> None:
         self.spec = spec or NeedleRobotSpec()
         self.description = sim_description(self.spec)
         self.model = RobotModel(self.description)
         self.dt_s = float(dt_s)
+        if not (math.isfinite(owner_timeout_s) and owner_timeout_s > 0):
+            raise ValueError(f"SimRobot: owner_timeout_s must be a finite positive number of seconds, "
+                             f"got {owner_timeout_s!r}")
+        self.owner_timeout_s = float(owner_timeout_s)
         self.nq = self.model.nq
         self.limits = LimitCounters()
         self.reset()
@@ -101,8 +119,13 @@ class SimRobot:
         self.dq: Array = np.zeros(self.nq)
         self.estopped = False
         self.rejected_commands = 0
+        self.foreign_commands = 0  # the part of rejected_commands that came from a non-owner
         self.last_command_seq = -1
         self.limits = LimitCounters()
+        self.owner: str | None = None
+        self._owner_seen_s = -math.inf  # device time (of the last step) when the owner was last accepted
+        self._now_s = 0.0  # start time of the last step: the device clock that submit() reads
+        self._foreign_by_sender: dict[str, int] = {}
         self._pending: _Accepted | None = None
         self._active: _Accepted | None = None
         self._active_valid = False
@@ -117,8 +140,10 @@ class SimRobot:
     def submit(self, command: JointCommand) -> bool:
         """Queue a command for the next step; returns False (and counts it) when it is rejected.
 
-        Rejected: wrong length, a non-finite velocity or deadline, a seq not above the last accepted one,
-        or any command while the e-stop is latched.
+        Rejected: wrong length, a non-finite velocity or deadline, a seq not above the last accepted one
+        (of the same owner), any command while the e-stop is latched, and any command from a sender other
+        than the owner while the owner is active (also counted in `foreign_commands`, and logged).
+        The first valid command's sender becomes the owner; a new owner starts its own seq order.
         """
         try:
             dq = np.asarray(command.dq, dtype=float).reshape(-1)
@@ -128,21 +153,62 @@ class SimRobot:
             self.rejected_commands += 1
             return False
         if (self.estopped or dq.shape != (self.nq,) or not np.all(np.isfinite(dq))
-                or not math.isfinite(deadline) or seq <= self.last_command_seq):
+                or not math.isfinite(deadline)):
             self.rejected_commands += 1
             return False
+        sender = _sender_of(command)
+        takeover = sender != self.owner
+        if takeover and self.owner_active():
+            self._reject_foreign(sender, seq)
+            return False
+        if not takeover and seq <= self.last_command_seq:
+            self.rejected_commands += 1
+            return False
+        if takeover:
+            if self.owner is not None:
+                _log.warning("robot ownership taken over", previous_owner=self.owner, owner=sender,
+                             silent_s=round(self._now_s - self._owner_seen_s, 3))
+            else:
+                _log.info("robot owned", owner=sender)
+            self.owner = sender
+        self._owner_seen_s = self._now_s
         self.last_command_seq = seq
         self._pending = _Accepted(seq=seq, deadline_s=deadline, dq=dq)
         return True
 
+    def owner_active(self) -> bool:
+        """True while an owner exists and its last accepted command is within `owner_timeout_s`."""
+        return self.owner is not None and self._now_s - self._owner_seen_s <= self.owner_timeout_s
+
+    def release_ownership(self) -> None:
+        """Explicitly release the robot: the next valid command's sender becomes the owner."""
+        if self.owner is not None:
+            _log.info("robot ownership released", owner=self.owner)
+        self.owner = None
+        self._owner_seen_s = -math.inf
+
+    def _reject_foreign(self, sender: str, seq: int) -> None:
+        self.rejected_commands += 1
+        self.foreign_commands += 1
+        n = self._foreign_by_sender.get(sender, 0) + 1
+        self._foreign_by_sender[sender] = n
+        if n == 1 or n % _FOREIGN_LOG_EVERY == 0:
+            _log.warning("command from a non-owner rejected", sender=sender, owner=self.owner, seq=seq,
+                         rejected_from_sender=n)
+
     def set_estop(self, engaged: bool) -> None:
-        """Latch (engaged) or explicitly release the e-stop; latching drops every queued command."""
+        """Latch (engaged) or explicitly release the e-stop; latching drops every queued command.
+
+        The release (the operator's explicit reset) also releases command ownership.
+        """
         if engaged:
             self.estopped = True
             self._pending = None
             self._active = None
             self.dq = np.zeros(self.nq)
         else:
+            if self.estopped:
+                self.release_ownership()
             self.estopped = False
 
     def step(self, now_s: float) -> None:
@@ -152,6 +218,7 @@ class SimRobot:
         whose deadline is at or before `now_s`, no command, or the e-stop brake the robot to zero within
         this step (a hardware brake, not limited by the acceleration limit).
         """
+        self._now_s = float(now_s)
         active = self._active
         self._active = self._pending
         self._pending = None

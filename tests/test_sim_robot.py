@@ -158,3 +158,64 @@ def test_eye_motion_is_smooth_mostly_z_and_zero_at_start() -> None:
     assert not EyeMotion().enabled and np.all(EyeMotion().offset_m(1.0) == 0.0)
     with pytest.raises(UsageError, match="amplitude"):
         EyeMotion(amplitude_m=-1.0, frequency_hz=1.0)
+
+
+@dataclass
+class SentCmd:
+    seq: int
+    deadline_s: float
+    dq: tuple[float, ...]
+    sender: str
+
+
+def s_cmd(sender: str, seq: int, vz: float) -> SentCmd:
+    return SentCmd(seq, 1e9, (0.0, 0.0, vz, 0.0, 0.0), sender)
+
+
+def test_first_sender_owns_the_robot_and_others_are_rejected_and_counted(robot: SimRobot) -> None:
+    assert robot.submit(s_cmd("executive", 0, -1e-3))
+    robot.step(0.0)
+    assert robot.owner == "executive"
+    for k in range(1, 6):
+        assert not robot.submit(s_cmd("intruder", 100 + k, +1e-3))  # higher seq does not help
+        assert robot.submit(s_cmd("executive", k, -1e-3))
+        robot.step(k * DT)
+    assert robot.foreign_commands == 5 and robot.rejected_commands == 5
+    assert robot.dq[2] < 0.0  # only the owner's downward command ever acted
+    assert robot.last_command_seq == 5
+
+
+def test_foreign_command_alone_cannot_move_an_owned_robot(robot: SimRobot) -> None:
+    robot.submit(s_cmd("executive", 0, 0.0))
+    robot.step(0.0)
+    q = robot.q.copy()
+    for k in range(1, 10):  # the owner is silent, but for less than owner_timeout_s (0.5 s)
+        assert not robot.submit(s_cmd("intruder", k, +1e-3))
+        robot.step(k * DT)
+    np.testing.assert_array_equal(robot.q, q)
+    assert robot.foreign_commands == 9 and robot.mode == "stopped"
+
+
+def test_ownership_lapses_after_the_owner_is_silent_past_the_timeout() -> None:
+    robot = SimRobot(owner_timeout_s=0.1)
+    robot.submit(s_cmd("executive", 10, 0.0))
+    robot.step(0.0)
+    robot.step(0.05)
+    assert not robot.submit(s_cmd("other", 0, 0.0))
+    robot.step(0.2)  # 0.2 s after the owner's last command
+    assert robot.submit(s_cmd("other", 0, -1e-3))  # a new owner starts its own seq order
+    assert robot.owner == "other"
+    assert not robot.submit(s_cmd("executive", 11, 0.0))  # the old owner is now the foreign one
+
+
+def test_estop_reset_releases_ownership(robot: SimRobot) -> None:
+    robot.submit(s_cmd("executive", 0, 0.0))
+    robot.step(0.0)
+    robot.set_estop(True)
+    robot.set_estop(False)
+    assert robot.owner is None
+    assert robot.submit(s_cmd("console", 0, 0.0)) and robot.owner == "console"
+    robot.release_ownership()
+    assert robot.owner is None and not robot.owner_active()
+    with pytest.raises(ValueError, match="owner_timeout_s"):
+        SimRobot(owner_timeout_s=0.0)
