@@ -176,6 +176,14 @@ class SimRobot:
         self._pending = _Accepted(seq=seq, deadline_s=deadline, dq=dq)
         return True
 
+    def is_foreign(self, command: object) -> bool:
+        """True when `command` comes from a sender other than the active owner (it would be rejected).
+
+        A lockstep device must not advance on such a command: it would let a foreign sender pace the
+        robot, displace the owner's commands (stale seq) and so make the owner look silent.
+        """
+        return _sender_of(command) != self.owner and self.owner_active()
+
     def owner_active(self) -> bool:
         """True while an owner exists and its last accepted command is within `owner_timeout_s`."""
         return self.owner is not None and self._now_s - self._owner_seen_s <= self.owner_timeout_s

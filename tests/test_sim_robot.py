@@ -181,6 +181,7 @@ def test_first_sender_owns_the_robot_and_others_are_rejected_and_counted(robot: 
         assert robot.submit(s_cmd("executive", k, -1e-3))
         robot.step(k * DT)
     assert robot.foreign_commands == 5 and robot.rejected_commands == 5
+    assert robot.is_foreign(s_cmd("intruder", 99, 0.0)) and not robot.is_foreign(s_cmd("executive", 99, 0.0))
     assert robot.dq[2] < 0.0  # only the owner's downward command ever acted
     assert robot.last_command_seq == 5
 
