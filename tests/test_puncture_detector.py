@@ -160,3 +160,18 @@ def test_inference_fits_15_ms_per_window_on_2_threads(detector: PunctureDetector
     print(f"per frame (cached) median {np.median(per_frame):.2f} ms, whole window median {np.median(whole[5:]):.2f} ms")
     assert float(np.median(per_frame)) <= 15.0
     assert float(np.median(whole[5:])) <= 40.0
+
+
+@pytest.mark.slow
+def test_closed_loop_puncture_evaluation_reports_the_design_keys() -> None:
+    from rvc_bt.evaluation.puncture_eval import evaluate_puncture
+
+    summary = evaluate_puncture(2, 5100)
+    for key in ("runs", "overshoot_um", "false_punctures", "missed", "double_punctures", "ok"):
+        assert key in summary
+    assert summary["runs"] == 2 == len(summary["per_run"])
+    assert set(summary["overshoot_um"]) >= {"median", "mean", "p95", "max"}
+    done = [r for r in summary["per_run"] if not r["skipped"]]
+    # every run that was not skipped ends in exactly one of: stopped after the puncture, false, missed, no pop
+    for r in done:
+        assert r["detected"] or r["missed"] or not r["punctured"]

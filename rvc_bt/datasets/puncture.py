@@ -4,11 +4,14 @@ Each clip is one insertion on a randomized eye: the tip is placed just above a v
 until the tissue reports contact, held a moment, then inserted along the needle-tip axis. Kinds:
 ``puncture`` (insert until the vein pops, then a few frames more), ``no_puncture`` (stop pushing below the
 vein's puncture force and hold), ``contact_only`` (hold after contact). A frame is labelled 1 from the first
-frame at or after the truth puncture event. Frames are stored as uint8 grayscale crops centred where the
+frame at or after the truth puncture event. 70 % of clips keep lowering 0–40 µm after contact before the hold, as a
+contact detector's latency does. Frames are stored as uint8 grayscale crops centred where the
 executive will centre them: on the tip found by the real `TipTracker` (prior: kinematics through the prior
 calibration), so its glitches and its lag when the tip vanishes into the lumen are in the data; 20 % of
-clips (and frames the tracker loses) use the TRUE tip instead. A per-clip bias and per-frame jitter of a
-few pixels come on top, with extra per-clip blur, gain and noise over the eye's own randomized look.
+clips (and frames the tracker loses) use the TRUE tip instead. 25 % of clips have the crop centre 6–20 px
+off the tip along the needle (a tracker locked onto the shaft or a vein edge). Otherwise a per-clip bias
+and per-frame jitter of a few pixels come on top, with extra per-clip blur, gain and noise over the eye's
+own randomized look.
 
 Storage: one `clips.npz` (crops, labels, per-clip tables) and `manifest.json` (seed, counts, SHA-256 over
 the arrays). Deterministic for (seed, clips, crop size). Eye seeds are 1_000_000 + 10_000·seed + i, so
@@ -45,7 +48,8 @@ CROP_PX = 64
 DT_S = 1.0 / 60.0
 STATE_CODES = {"free": 0, "contact": 1, "retina_contact": 2, "sliding": 3, "in_lumen": 4, "lower_wall": 5,
                "through": 6}
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+OFF_TIP_FRACTION = 0.25  # clips whose crop centre sits 6-20 px off the tip along the needle (tracker failure)
 TRACKED_FRACTION = 0.8  # clips cropped around the tracked tip; the rest around the true tip
 _log = get_logger("rvc_bt.datasets.puncture")
 
@@ -119,6 +123,7 @@ class ClipPlan:
     goal_offset_m: tuple[float, float]
     start_height_m: float
     lower_speed_m_s: float
+    contact_overshoot_m: float  # keep lowering this far after contact (a contact detector's latency)
     pause_frames: int
     insert_speed_m_s: float
     force_fraction: float  # no_puncture: stop pushing at this fraction of the vein's puncture force
@@ -136,12 +141,16 @@ def draw_plan(rng: np.random.Generator, kind: ClipKind, goal_count: int) -> Clip
     """Draw a clip plan of `kind` on an eye with `goal_count` goal points."""
     tracked = bool(rng.random() < TRACKED_FRACTION)
     bias = np.clip(rng.normal(0.0, 0.7 if tracked else 1.5, 2), -4.0, 4.0)
+    if rng.random() < OFF_TIP_FRACTION:  # a tracker locked onto the shaft or the vein edge for the whole clip
+        bias = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(6.0, 20.0), rng.normal(0.0, 3.0)])
+    overshoot = float(rng.uniform(0.0, 40e-6)) if rng.random() < 0.7 else 0.0
     return ClipPlan(
         kind=kind,
         goal_index=int(rng.integers(0, goal_count)),
         goal_offset_m=(float(rng.normal(0, 8e-6)), float(rng.normal(0, 8e-6))),
         start_height_m=float(rng.uniform(15e-6, 45e-6)),
         lower_speed_m_s=float(rng.uniform(0.1e-3, 0.3e-3)),
+        contact_overshoot_m=overshoot,
         pause_frames=int(rng.integers(0, 8)),
         insert_speed_m_s=float(rng.uniform(0.1e-3, 0.4e-3)),
         force_fraction=float(rng.uniform(0.3, 0.9)) if kind == "no_puncture" else 0.0,
@@ -242,6 +251,9 @@ def render_clip(rig: SimRig, plan: ClipPlan, rng: np.random.Generator, crop_px: 
     down = np.array([0.0, 0.0, -plan.lower_speed_m_s])
     max_lower = int((plan.start_height_m + 60e-6) / plan.lower_speed_m_s / DT_S) + 2
     touched = run(down, max_lower, lambda o: o.truth.data["needle_state"] != "free")
+    if touched and plan.contact_overshoot_m > 0:
+        run(down, int(plan.contact_overshoot_m / plan.lower_speed_m_s / DT_S),
+            lambda o: rig.metrics.first_puncture_s is not None)
     zero = np.zeros(3)
     run(zero, 2 * plan.pause_frames + 2)
     if touched and plan.kind != "contact_only":

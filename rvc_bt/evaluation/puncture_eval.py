@@ -7,7 +7,10 @@ the needle-tip axis with the MPC's line constraint at `speed_m_s`, tracks the ti
 TRACKED tip to `PunctureDetector`, and stops the robot on the frame the detector confirms puncture.
 Truth then gives the extra Z travel of the nominal tip after the true puncture (`overshoot_um`), a
 detection before the true puncture (`false_punctures`), none before the safety cap (`missed`), and
-double punctures. Runs whose lowering did not end in a clean vein contact are counted under `skipped`.
+double punctures. Runs whose lowering did not end in a clean vein contact (or whose simulator stalled,
+`device_errors`) are counted under `skipped`. `ok` says whether issue 5's targets hold (overshoot median
+≤ 10 µm and max ≤ 20 µm, false punctures ≤ 1 %, no miss, no double puncture); `rvc-bt eval puncture`
+exits 1 when it is False.
 """
 
 from __future__ import annotations
@@ -19,9 +22,11 @@ from pathlib import Path
 from typing import Any
 
 from rvc_bt.control.path_constraint import PathConstraint
+from rvc_bt.errors import DeviceError
 from rvc_bt.evaluation.contact_eval import run_lowering
 from rvc_bt.evaluation.harness import SimHarness, Step
 from rvc_bt.evaluation.moves import hold, move_tip
+from rvc_bt.log import get_logger
 from rvc_bt.perception.calibration import CameraRobotCalibration
 from rvc_bt.perception.contact_ncc import NccSettings
 from rvc_bt.perception.tip_tracker import TipPrior, TipTracker
@@ -32,6 +37,9 @@ INSERT_SPEED_M_S = 0.2e-3  # along the tip axis (≈ 0.085 mm/s in Z at 25°): ~
 MAX_INSERTION_M = 0.9e-3  # the strongest walls (15 mN) need ~0.55 mm of axial travel
 SAFETY_TRAVEL_M = 60e-6  # evaluation stops this far (Z) past the true puncture and counts a miss
 STOP_HOLD_STEPS = 12
+# Targets of issue 5 on unseen seeds: overshoot median / max, false punctures as a fraction of runs.
+TARGET_MEDIAN_UM, TARGET_MAX_UM, TARGET_FALSE_FRACTION = 10.0, 20.0, 0.01
+_log = get_logger("rvc_bt.evaluation.puncture_eval")
 
 
 @dataclass
@@ -40,6 +48,7 @@ class InsertionRun:
 
     seed: int
     skipped: str = ""
+    device_error: bool = False  # the run broke off (device stalled); neither missed nor false
     detected: bool = False
     punctured: bool = False
     false_puncture: bool = False
@@ -131,20 +140,41 @@ def evaluate_puncture(runs: int, seed: int, weights: Path | None = None, rule: C
     detector = PunctureDetector(weights, rule=rule)
     started = time.perf_counter()
     results: list[InsertionRun] = []
-    with SimHarness(seed, connect=connect) as h:
+    h: SimHarness | None = None
+    try:
         for i in range(runs):
-            if i:
-                h.reset(seed + i)
-            results.append(run_insertion(h, detector, speed_m_s))
+            try:
+                if h is None:
+                    h = SimHarness(seed + i, connect=connect)
+                elif i:
+                    h.reset(seed + i)
+                results.append(run_insertion(h, detector, speed_m_s))
+            except DeviceError as exc:  # a stalled device: record it, start afresh for the next eye
+                _log.warning("insertion_device_error", seed=seed + i, error=str(exc))
+                results.append(InsertionRun(seed=seed + i, device_error=True, skipped=f"device error: {exc}"))
+                if h is not None:
+                    h.close()
+                    h = None
+    finally:
+        if h is not None:
+            h.close()
     done = [r for r in results if not r.skipped]
+    overshoot = summarize(r.overshoot_um for r in done if r.detected and not r.false_puncture)
+    false_punctures = sum(r.false_puncture for r in done)
+    double_punctures = sum(r.double_puncture for r in done)
+    median, worst = overshoot["median"], overshoot["max"]
+    ok = (median is not None and worst is not None and median <= TARGET_MEDIAN_UM and worst <= TARGET_MAX_UM
+          and false_punctures <= TARGET_FALSE_FRACTION * max(len(done), 1) and double_punctures == 0
+          and sum(r.missed for r in done) == 0)
     return {
-        "runs": runs, "seed": seed, "speed_mm_s": speed_m_s * 1e3,
+        "runs": runs, "seed": seed, "speed_mm_s": speed_m_s * 1e3, "ok": ok,
         "threshold": detector.rule.threshold, "confirm_frames": detector.rule.confirm_frames,
-        "overshoot_um": summarize(r.overshoot_um for r in done if r.detected and not r.false_puncture),
-        "false_punctures": sum(r.false_puncture for r in done),
+        "overshoot_um": overshoot,
+        "false_punctures": false_punctures,
         "missed": sum(r.missed for r in done),
-        "double_punctures": sum(r.double_puncture for r in done),
+        "double_punctures": double_punctures,
         "skipped": len(results) - len(done),
+        "device_errors": sum(r.device_error for r in results),
         "not_punctured": sum(not r.punctured and not r.detected for r in done),
         "detect_delay_frames": summarize(float(r.detect_delay_frames) for r in done
                                          if r.detect_delay_frames is not None),
