@@ -87,3 +87,24 @@ def test_per_frame_cost_is_under_1_ms() -> None:
         det.update(frame)
         times.append(time.perf_counter() - t0)
     assert float(np.median(times)) * 1e3 <= 1.0
+
+
+def test_slow_drift_past_gamma_is_not_contact_but_a_sudden_change_is() -> None:
+    """The rise check: defocus creeping up over many frames is not contact; bending within frames is."""
+    settings = NccSettings(gamma=0.05, rise_frames=4, min_rise=0.06)
+    det = NccContactDetector(settings)
+    det.start(_frame(), (320.0, 240.0))
+    drops = []
+    for blur in np.linspace(0.0, 2.5, 40):  # a slow defocus drift
+        reading = det.update(_frame(blur=float(blur)))
+        drops.append(reading.drop)
+        assert not reading.contact, f"fired on a slow drift at drop {reading.drop:.3f}"
+    assert max(drops) >= settings.gamma  # the drift alone did pass γ
+    fired = [det.update(_frame(shift_px=s, blur=2.5)).contact for s in (4.0, 9.0, 14.0)]
+    assert any(fired)  # the needle's tip jumping (bending, skidding) within a few frames
+
+
+def test_rise_check_can_be_disabled() -> None:
+    det = NccContactDetector(NccSettings(gamma=0.05, min_rise=0.0))
+    det.start(_frame(), (320.0, 240.0))
+    assert any(det.update(_frame(blur=float(b))).contact for b in np.linspace(0.0, 2.5, 40))

@@ -67,7 +67,9 @@ class SimHarness:
             self._stop_process()
             raise
         self.robot = RobotModel(self.description)
-        self.mpc = RcmMpc(self.robot, mpc_settings or MpcSettings())
+        # Like the executive: plan with the simulated robot's one step of command latency.
+        self.mpc = RcmMpc(self.robot, mpc_settings or MpcSettings(latency_steps=1))
+        self.last_command = np.zeros(self.robot.nq)
         self.seed = seed
         self._frame_seq = -1
         self.last: Step = self.reset(seed)
@@ -89,6 +91,7 @@ class SimHarness:
         with self.client._lock:
             self.client.truths.clear()
         self.mpc.reset()
+        self.last_command = np.zeros(self.robot.nq)
         self.seed = int(seed)
         self._frame_seq = 0
         self.last = Step(state, frame, {})
@@ -107,6 +110,7 @@ class SimHarness:
     def step(self, dq: Array) -> Step:
         """Command `dq` for the current step and wait for the next state (blocks one lockstep round trip)."""
         state = self.client.step([float(v) for v in dq], timeout_s=self.timeout_s)
+        self.last_command = np.asarray(dq, dtype=np.float64).copy()
         frame = self.client.last_frame
         new_frame = frame if frame is not None and frame.seq != self._frame_seq else None
         if new_frame is not None:

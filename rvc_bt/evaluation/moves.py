@@ -29,7 +29,7 @@ def move_tip(h: SimHarness, target_m: Array, *, speed_m_s: float, path: PathCons
         tip = h.robot.kinematics(q).tip_m
         if float(np.linalg.norm(tip - target)) < tolerance_m and float(np.linalg.norm(dq)) < 1e-5:
             return h.last, False
-        step = h.step(h.mpc.solve(q, request, dq).dq)
+        step = h.step(h.mpc.solve(q, request, h.last_command).dq)
         if on_step is not None and on_step(step):
             return step, True
     return h.last, False

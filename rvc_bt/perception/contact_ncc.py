@@ -24,16 +24,24 @@ from rvc_bt.errors import UsageError
 class NccSettings:
     """γ (relative NCC drop), template and ROI geometry (px), featureless guard (grey levels), debounce."""
 
-    gamma: float = 0.133  # rvc-bt calibrate-contact --runs 8 --seed 0 (seeds 0-7)
+    gamma: float = 0.08  # with the rise check below; chosen on lowering traces of seeds 100-139 (docs/perception.md)
     template_half_px: int = 14  # template is (2h+1) px square, centred on the tip
     template_back_px: int = 0  # and shifted this far back along the needle (0: the dimple ahead of the tip counts)
     search_margin_px: int = 6  # ROI = template box grown by this on every side
     min_template_std: float = 3.0
     confirm_frames: int = 1
+    # Sudden-change confirmation (ours, on top of eq. 2): the drop must also have risen by `min_rise` within
+    # the last `rise_frames` frames. Defocus and the converging shadow raise the drop slowly during the
+    # descent; the needle's bending at contact raises it within a few frames. 0 disables it.
+    rise_frames: int = 4
+    min_rise: float = 0.06
 
     def __post_init__(self) -> None:
         if not (0.0 < self.gamma < 1.0):
             raise UsageError(f"NccSettings.gamma must be in (0, 1), got {self.gamma}")
+        if self.rise_frames < 1 or not 0.0 <= self.min_rise < 1.0:
+            raise UsageError(f"NccSettings: rise_frames >= 1 and 0 <= min_rise < 1; got {self.rise_frames}, "
+                             f"{self.min_rise}")
         if self.template_half_px < 3 or self.search_margin_px < 1 or self.confirm_frames < 1:
             raise UsageError(f"NccSettings: template_half_px >= 3, search_margin_px >= 1, confirm_frames >= 1; "
                              f"got {self.template_half_px}, {self.search_margin_px}, {self.confirm_frames}")
@@ -61,7 +69,13 @@ class NccContactDetector:
         self._box: tuple[int, int, int, int] | None = None  # ROI x0, y0, x1, y1 in the frame
         self._score0 = math.nan
         self._streak = 0
+        self._drops: list[float] = []
         self.last: NccReading | None = None
+
+    @property
+    def roi_px(self) -> tuple[int, int, int, int] | None:
+        """The search ROI (x0, y0, x1, y1) while armed, for overlays."""
+        return self._box if self._template is not None else None
 
     @property
     def armed(self) -> bool:
@@ -70,6 +84,7 @@ class NccContactDetector:
     def reset(self) -> None:
         """Disarm (a new lowering needs a new template)."""
         self._template, self._box, self._score0, self._streak, self.last = None, None, math.nan, 0, None
+        self._drops = []
 
     def start(self, image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float],
               axis_uv: tuple[float, float] = (1.0, 0.0)) -> NccReading:
@@ -100,6 +115,7 @@ class NccContactDetector:
             self._template = None
             return self._invalid(f"template does not match its own frame (max NCC {score0})")
         self._score0 = score0
+        self._drops = [0.0]
         self.last = NccReading(score0, score0, 0.0, False, True, "armed", peak)
         return self.last
 
@@ -116,7 +132,13 @@ class NccContactDetector:
             self._streak = 0
             return self._invalid("NCC is NaN (flat ROI)", keep_armed=True)
         drop = (self._score0 - score) / self._score0
-        self._streak = self._streak + 1 if drop >= self.settings.gamma else 0
+        s = self.settings
+        self._drops.append(drop)
+        del self._drops[:-(s.rise_frames + 1)]
+        sudden = s.min_rise <= 0 or drop - min(self._drops[:-1], default=0.0) >= s.min_rise
+        if self._streak > 0:
+            sudden = True  # already confirming: the rise was seen when the streak began
+        self._streak = self._streak + 1 if drop >= s.gamma and sudden else 0
         contact = self._streak >= self.settings.confirm_frames
         self.last = NccReading(score, self._score0, drop, contact, True, "", peak)
         return self.last
