@@ -325,6 +325,9 @@ class SimServer:
                 if command.seq != rig.step_index:
                     rig.ignored_commands += 1  # stale, duplicate or from the future: not this step's
                     continue
+                if rig.robot.is_foreign(command):
+                    rig.robot.submit(command)  # rejected, counted and logged by the robot; never steps the rig
+                    continue
                 rig.robot.submit(command)
                 now = self.clock.now_s()
                 self.clock.advance()

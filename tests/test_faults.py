@@ -372,12 +372,6 @@ finally:
 """
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "sim/server.py _run_lockstep steps on a command SimRobot rejects as foreign: the intruder (one hop "
-    "closer) wins the seq race, the executive's commands are dropped as stale before submit, the owner "
-    "looks silent, ownership lapses after 0.5 s and the intruder drives the needle into the retina. Fix: "
-    "in _run_lockstep, before submit: `if rig.robot.is_foreign(command): rig.robot.submit(command); "
-    "continue` (count + log, do not step)"))
 def test_a_second_process_commanding_the_robot_is_rejected_by_ownership(rig: Rig) -> None:
     proc = start_executive(rig)
     intruder: subprocess.Popen[str] | None = None
@@ -406,11 +400,6 @@ def test_a_second_process_commanding_the_robot_is_rejected_by_ownership(rig: Rig
     assert_recording_readable(rig.recording)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a contact detector that raises leaves its reading invalid but nothing halts LowerUntilContact: it lowers "
-    "the full max_travel_mm 0.6 and goes through the vein (truth: double puncture, seed 5). Fix: "
-    "LowerUntilContact/InsertUntilPuncture must FAIL when their armed detector's reading is invalid for more "
-    "than ~3 frames (or a DetectorsHealthy guard in lower_safely/insert_safely reading perception.errors)"))
 def test_a_detector_that_raises_fails_the_trial_safely(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """In-process `run_trial` (embedded simulator over Zenoh) with an NCC contact detector that raises."""
     from rvc_bt.executive.session import TrialOptions, run_trial

@@ -38,6 +38,7 @@ class InsertUntilPuncture(Skill):
         ctx.puncture_detector.reset()
         ctx.perception.puncture_detected = False
         ctx.perception.puncture_probability = None
+        self._errors_at_start = ctx.perception.errors
         ctx.shared.update(puncture_armed=True, puncture_detected=False, insertion_start_m=self._start_m.tolist(),
                           insertion_axis=self._axis.tolist(), insertion_depth_um=0.0)
 
@@ -48,6 +49,10 @@ class InsertUntilPuncture(Skill):
         ctx = self.context
         depth = self.depth_m()
         ctx.shared["insertion_depth_um"] = round(depth * 1e6, 2)
+        if ctx.perception.errors > self._errors_at_start:
+            ctx.robot.stop("insert: detector fault")
+            self.feedback_message = f"detector fault during insertion: {ctx.perception.last_error}"
+            return py_trees.common.Status.FAILURE
         if ctx.perception.puncture_detected:
             ctx.robot.stop("insert: puncture")
             ctx.shared.update(puncture_detected=True, puncture_stamp_s=ctx.now_s,

@@ -22,6 +22,8 @@ DOWN = np.array([0.0, 0.0, -1.0])
 class LowerUntilContactParams(PluginParams):
     speed_mm_s: float = Field(0.1, gt=0, le=0.5, description="lowering speed (mm/s)")
     max_travel_mm: float = Field(2.5, gt=0, le=5.0, description="fail when no contact within this travel (mm)")
+    max_invalid_frames: int = Field(3, ge=1, le=30,
+                                    description="fail when the armed detector gives no valid reading this many frames")
 
 
 class LowerUntilContact(Skill):
@@ -38,6 +40,9 @@ class LowerUntilContact(Skill):
         self._line = PathConstraint.line(self._start_m, DOWN)
         self._target = self._start_m + DOWN * self.params.max_travel_mm * 1e-3
         self._armed = False
+        self._errors_at_start = ctx.perception.errors
+        self._last_seq = ctx.perception.tip_frame_seq
+        self._invalid = 0
         ctx.shared["contact_detected"] = False
         ctx.contact_detector.reset()
         ctx.perception.contact = None
@@ -62,6 +67,11 @@ class LowerUntilContact(Skill):
             self.feedback_message = "waiting for a frame with the tip to capture the template"
             return py_trees.common.Status.RUNNING
         reading = ctx.perception.contact
+        fault = self._detector_fault()
+        if fault:
+            ctx.robot.stop("lower: contact detector fault")
+            self.feedback_message = fault
+            return py_trees.common.Status.FAILURE
         if reading is not None and reading.contact:
             ctx.robot.stop("lower: contact")
             tip = ctx.kinematics().tip_m
@@ -80,6 +90,20 @@ class LowerUntilContact(Skill):
         drop = reading.drop if reading is not None and reading.valid else float("nan")
         self.feedback_message = f"lowering, {travelled * 1e6:.0f} µm, NCC drop {drop:.3f}"
         return py_trees.common.Status.RUNNING
+
+    def _detector_fault(self) -> str:
+        """Why lowering must stop blind: the detector raised, or its readings stayed invalid (else '')."""
+        p = self.context.perception
+        if p.errors > self._errors_at_start:
+            return f"contact detector fault: {p.last_error}"
+        if p.tip_frame_seq != self._last_seq:
+            self._last_seq = p.tip_frame_seq
+            reading = p.contact
+            self._invalid = self._invalid + 1 if reading is None or not reading.valid else 0
+        if self._invalid >= self.params.max_invalid_frames:
+            reason = p.contact.reason if p.contact is not None else "no reading"
+            return f"contact detector gave no valid reading for {self._invalid} frames ({reason})"
+        return ""
 
     def on_end(self, new_status: py_trees.common.Status) -> None:
         if new_status != py_trees.common.Status.SUCCESS:
