@@ -129,7 +129,8 @@ def test_confirmation_rule_needs_consecutive_frames() -> None:
     rule = ConfirmationRule(threshold=0.6, confirm_frames=3)
     assert rule.first_detection(np.array([0.7, 0.7, 0.1, 0.7, 0.7, 0.9, 0.9])) == 5
     assert rule.first_detection(np.array([0.7, 0.5, 0.7])) is None
-    assert ConfirmationRule(confirm_frames=1).first_detection(np.array([0.1, 0.5])) == 1
+    assert ConfirmationRule(threshold=0.5, confirm_frames=1).first_detection(np.array([0.1, 0.5])) == 1
+    assert ConfirmationRule().threshold == 0.9 and ConfirmationRule().confirm_frames == 2
     with pytest.raises(UsageError):
         ConfirmationRule(threshold=1.0)
     with pytest.raises(UsageError):

@@ -81,9 +81,13 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
 
 @dataclass(frozen=True)
 class ConfirmationRule:
-    """Declare puncture when p ≥ `threshold` on `confirm_frames` consecutive camera frames."""
+    """Declare puncture when p ≥ `threshold` on `confirm_frames` consecutive camera frames.
 
-    threshold: float = 0.5
+    Defaults chosen on the held-out clips (MODEL_CARD.md): 0.9 × 2 frames halves the false alarms of
+    0.5 × 2 for one more miss in 85 and the same median delay.
+    """
+
+    threshold: float = 0.9
     confirm_frames: int = 2
 
     def __post_init__(self) -> None:
