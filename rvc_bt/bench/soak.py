@@ -1,6 +1,6 @@
 """Soak: many consecutive simulated trials in ONE executive process, watching memory and recordings.
 
-`soak(trials, seed, tree)` runs `run_trial` N times (embedded simulator, a new child per trial, seeds
+`soak(trials, seed, tree)` runs `run_trial` N times (one embedded simulator reset per trial, seeds
 seed, seed+1, ...), records every trial to MCAP and reads each recording back, and samples this process's
 resident set size (RSS) after every trial. Growth is measured from the end of the first trial (imports,
 Zenoh runtime, ProxSuite and OpenCV buffers are warm by then) to the end of the last.
@@ -60,6 +60,7 @@ def soak(trials: int, seed: int, tree: Path, *, out_dir: Path | None = None,
     Raises:
         UsageError: trials < 1 or the tree does not load.
     """
+    from rvc_bt.devices.shared_sim import SharedSimulator
     from rvc_bt.errors import UsageError
     from rvc_bt.executive.session import TrialOptions, run_trial
     from rvc_bt.recording.attach import RecordingAttachment
@@ -79,6 +80,9 @@ def soak(trials: int, seed: int, tree: Path, *, out_dir: Path | None = None,
     successes = double = damage = readable = 0
     lost: list[str] = []
     started = time.monotonic()
+    # One simulator and one session for all trials: a Zenoh session closed after carrying frames leaks
+    # native memory (rvc_bt/devices/shared_sim.py), which is not what a soak of the executive should measure.
+    shared = SharedSimulator()
     try:
         for i in range(trials):
             trial_seed = seed + i
@@ -87,7 +91,8 @@ def soak(trials: int, seed: int, tree: Path, *, out_dir: Path | None = None,
             summary: dict[str, Any] | None = None
             try:
                 result = run_trial(TrialOptions(tree=load_tree(tree) if i else loaded, seed=trial_seed,
-                                                attach=attachment, max_duration_s=max_duration_s))
+                                                attach=attachment, max_duration_s=max_duration_s,
+                                                shared=shared))
                 m = result.metrics
                 summary = {"status": result.outcome.status, "reason": result.outcome.reason}
                 double += bool(m.get("double_puncture"))
@@ -115,6 +120,7 @@ def soak(trials: int, seed: int, tree: Path, *, out_dir: Path | None = None,
             _log.info("soak trial", index=i, seed=trial_seed, rss_mb=per_trial[-1],
                       wall_s=round(time.monotonic() - started, 1))
     finally:
+        shared.close()
         if tmp is not None:
             tmp.cleanup()
     wall = time.monotonic() - started

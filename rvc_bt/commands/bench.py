@@ -8,11 +8,11 @@ from pathlib import Path
 from typing import Any
 
 NAME = "bench"
-HELP = "benchmarks: mpc (controller), sim (simulator speed), trials, latency"
+HELP = "benchmarks: mpc (controller), sim (simulator speed), trials, latency, soak (memory over many trials)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("which", choices=("trials", "mpc", "sim", "latency"), help="what to measure")
+    parser.add_argument("which", choices=("trials", "mpc", "sim", "latency", "soak"), help="what to measure")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the scenario")
     parser.add_argument("--json", type=Path, help="write the summary as JSON to this file")
     parser.add_argument("--procedures", type=int, default=5, help="mpc: number of randomized procedures")
@@ -62,6 +62,16 @@ def run(args: argparse.Namespace) -> int:
                                record=not args.no_record)
         print(trials_table(summary))
         ok = trials_ok(summary)
+    elif args.which == "soak":
+        from rvc_bt.bench.soak import soak
+
+        summary = soak(args.trials, args.seed, args.tree)
+        rss = summary["rss_mb"]
+        print(f"Soak: {summary['trials']} trials in one process, {summary['successes']} succeeded, "
+              f"{summary['recordings_readable']} recordings readable, {len(summary['recordings_lost'])} lost; "
+              f"RSS {rss['after_first']} → {rss['end']} MiB (growth {rss['growth_after_first']} MiB, bound "
+              f"{summary['rss_growth_bound_mb']} MiB), {summary['wall_per_trial_s']} s per trial")
+        ok = bool(summary["within_bound"])
     else:
         from rvc_bt.bench.latency import bench_latency
 

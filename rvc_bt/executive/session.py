@@ -57,6 +57,8 @@ class TrialOptions:
     # Called once the devices and context exist (e.g. a RecordingAttachment or a LatencyProbe); returns an
     # on_tick hook (tick, state, command, entries) or None.
     attach: Callable[[DeviceLink, Context, str], Callable[..., None] | None] | None = None
+    # A simulator and session kept across trials (rvc_bt.devices.shared_sim.SharedSimulator); reset per trial.
+    shared: Any = None
 
 
 @dataclass
@@ -94,8 +96,13 @@ def run_trial(options: TrialOptions) -> TrialResult:
     embedded = transport is None
     link: DeviceLink | None = None
     truth = None
+    owns_link = options.shared is None
     try:
-        if embedded:
+        if options.shared is not None:
+            options.shared.reset(options.seed)
+            link = options.shared.link
+            embedded = True
+        elif embedded:
             endpoint = free_loopback_endpoint()
             args = ["--seed", str(options.seed), "--listen", endpoint, "--ns", options.ns, *options.sim_args]
             if options.realtime:
@@ -104,8 +111,9 @@ def run_trial(options: TrialOptions) -> TrialResult:
                 args += ["--motion", options.motion]
             sim_proc = start_simulator(args)
             transport = TransportConfig(connect=(endpoint,), listen=options.listen, ns=options.ns)
-        assert transport is not None
-        link = DeviceLink(transport)
+        if link is None:
+            assert transport is not None
+            link = DeviceLink(transport)
         if embedded:
             from rvc_bt.evaluation.run_summary import TruthMonitor
 
@@ -164,7 +172,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
     finally:
         if truth is not None:
             truth.close()
-        if link is not None:
+        if link is not None and owns_link:
             with contextlib.suppress(Exception):
                 link.close()
         if sim_proc is not None:

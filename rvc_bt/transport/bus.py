@@ -145,6 +145,12 @@ class TypedSubscriber(Generic[M]):
             with self._lock:
                 self._waiters.remove(waiter)
 
+    def clear(self) -> None:
+        """Forget the latest message (e.g. before a device resets its sequence numbers)."""
+        with self._lock:
+            self._latest = None
+            self._latest_at_s = None
+
     def wait_first(self, timeout_s: float) -> M | None:
         """Block until any message has arrived; None on timeout."""
         return self.wait_for(lambda _m: True, timeout_s)
