@@ -56,14 +56,3 @@ class EyeMotion:
         return np.array([self.amplitude_m * g * omega * math.cos(w + p)
                          for g, p in zip(_GAIN, _PHASE_RAD, strict=True)])
 
-
-def parse_motion(text: str) -> EyeMotion:
-    """Parse `AMPLITUDE_UM,FREQ_HZ` (e.g. "50,0.3"); raise UsageError naming the flag otherwise."""
-    parts = text.split(",")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        amplitude_um, freq_hz = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise UsageError(f"--motion {text!r}: expected AMPLITUDE_UM,FREQ_HZ, e.g. 50,0.3") from None
-    return EyeMotion(amplitude_m=amplitude_um * 1e-6, frequency_hz=freq_hz)

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from rvc_bt.errors import RvcError, UsageError
+from rvc_bt.errors import UsageError, WeightsError
 from rvc_bt.puncture.model import ModelConfig, PunctureNet
 from rvc_bt.puncture.windows import WindowBuffer, WindowSpec, crop_gray
 
@@ -27,8 +27,8 @@ WEIGHTS_FORMAT = "rvc-bt-puncture"
 WEIGHTS_VERSION = 1
 
 
-class PunctureWeightsError(RvcError, ValueError):
-    """A puncture weights file that is missing, unreadable, or not rvc-bt puncture weights."""
+class PunctureWeightsError(WeightsError):
+    """A puncture weights file that is missing, unreadable, or not rvc-bt puncture weights (exit code 2)."""
 
 
 def default_weights_path() -> Path:
