@@ -57,6 +57,12 @@ class TipTrackerSettings:
     tip_offset_px: float = 0.0  # added along the axis to the crossing (taper and blur bias)
     min_contrast_to_noise: float = 4.0
     max_jump_px: float = 25.0  # an estimate farther than this from the prior is refused
+    # Motion consistency with the kinematic prior: an estimate that jumps more than this away from the last
+    # accepted one moved by the prior's motion is held back for a frame (the prediction is reported); a
+    # second frame that confirms the jump (within `confirm_px`) is accepted: real motion (a pop, a skid)
+    # persists, a one-frame lock on the shadow or a vein edge does not. 0 disables it.
+    max_inconsistency_px: float = 3.0
+    confirm_px: float = 1.5
 
 
 class TipTracker:
@@ -65,6 +71,9 @@ class TipTracker:
     def __init__(self, settings: TipTrackerSettings | None = None) -> None:
         self.settings = settings or TipTrackerSettings()
         self.last: TipEstimate | None = None
+        self._anchor: tuple[Array, Array] | None = None  # last accepted estimate and the prior it came with
+        self._held: tuple[Array, Array] | None = None  # a jump waiting for confirmation
+        self.held_frames = 0  # how many estimates were held back (for evaluation and logs)
         s = self.settings
         self._s = np.arange(-s.back_px, s.ahead_px + 1, dtype=np.float32)
         self._t = np.arange(-s.half_width_px, s.half_width_px + 1, dtype=np.float32)
@@ -72,10 +81,13 @@ class TipTracker:
     def reset(self) -> None:
         """Forget the track (the next update searches from its prior or the whole frame)."""
         self.last = None
+        self._anchor = None
+        self._held = None
 
     def update(self, image_bgr: NDArray[np.uint8], prior: TipPrior | None = None) -> TipEstimate:
         """Localize the tip in one frame; the prior (kinematics through calibration) wins over the track."""
         channel = image_bgr if image_bgr.ndim == 2 else image_bgr[:, :, 0]  # a view; crops copy it
+        kinematic = prior is not None
         if prior is None and self.last is not None and self.last.uv_px is not None:
             prior = TipPrior(self.last.uv_px, self.last.axis_uv or (1.0, 0.0))
         estimate = None
@@ -87,8 +99,33 @@ class TipTracker:
                 estimate = self._refine(channel, found, "acquired")
         if estimate is None:
             estimate = TipEstimate(None, None, 0.0, "lost")
+        elif prior is not None and kinematic:
+            estimate = self._consistent(estimate, np.asarray(prior.uv_px, dtype=np.float64))
         self.last = estimate
         return estimate
+
+    def _consistent(self, estimate: TipEstimate, prior_uv: Array) -> TipEstimate:
+        """Hold back a one-frame jump against the kinematic motion (see `max_inconsistency_px`)."""
+        s = self.settings
+        assert estimate.uv_px is not None
+        seen = np.asarray(estimate.uv_px, dtype=np.float64)
+        if s.max_inconsistency_px <= 0 or self._anchor is None:
+            self._anchor, self._held = (seen, prior_uv), None
+            return estimate
+        anchor_seen, anchor_prior = self._anchor
+        predicted = anchor_seen + (prior_uv - anchor_prior)
+        if float(np.hypot(*(seen - predicted))) <= s.max_inconsistency_px:
+            self._anchor, self._held = (seen, prior_uv), None
+            return estimate
+        if self._held is not None:
+            held_seen, held_prior = self._held
+            if float(np.hypot(*(seen - (held_seen + (prior_uv - held_prior))))) <= s.confirm_px:
+                self._anchor, self._held = (seen, prior_uv), None  # the jump persisted: real motion
+                return estimate
+        self._held = (seen, prior_uv)
+        self.held_frames += 1
+        return TipEstimate((float(predicted[0]), float(predicted[1])), estimate.axis_uv,
+                           estimate.confidence * 0.5, estimate.state, estimate.contrast)
 
     # --- helpers ----------------------------------------------------------------------------------------
 
