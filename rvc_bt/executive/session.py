@@ -151,9 +151,13 @@ def run_trial(options: TrialOptions) -> TrialResult:
                 raise UsageError(f"--goal {u:g},{v:g}: off the {camera.width}x{camera.height} image")
         elif embedded and frame is not None and not options.goal_from_console:
             tip = context.perception.tip
-            if tip is None or tip.uv_px is None:
-                raise UsageError("no goal given and the needle tip is not visible in the first frame")
-            context.goal_px = pick_goal(frame.image, tip.uv_px)
+            if tip is not None and tip.uv_px is not None:
+                tip_uv = tip.uv_px
+            else:  # defocused at the start height: where the kinematics and the calibration put the tip
+                uv = calibration.project(model.kinematics(np.asarray(first.q, dtype=float)).tip_m)
+                tip_uv = (float(uv[0]), float(uv[1]))
+                _log.warning("tip_not_visible_at_start", using="kinematic prior", tip_px=[round(c, 1) for c in tip_uv])
+            context.goal_px = pick_goal(frame.image, tip_uv)
             _log.info("goal_chosen", goal_px=[round(c, 1) for c in context.goal_px], source="vein picker")
         on_tick = options.attach(link, context, trial_id) if options.attach is not None else None
         snapshots = SnapshotStream(options.tree.root, link.publish_snapshot, trial_id, options.tree.name)
