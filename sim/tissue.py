@@ -324,7 +324,7 @@ class TissueModel:
             self._contact = self._retina_contact(point)
             self.state, self._vein = "retina_contact", None
             events.append(self._event("contact", stamp_s, point, None, 0.0))
-            return self._in_contact(nominal, stamp_s, events)
+            return self._in_contact(nominal, stamp_s, events, fresh=True)
         geo = self._veins[vein]
         sec = geo.section(point)
         events.append(self._event("contact", stamp_s, point, vein, 0.0))
@@ -336,12 +336,16 @@ class TissueModel:
         normal = (sec.d_m / rho) * sec.lateral + np.array([0.0, 0.0, sec.e_m / rho])
         self._contact = _Contact(point, normal, self.vein_stiffness_n_m[vein], vein)
         self.state = "contact"
-        return self._in_contact(nominal, stamp_s, events)
+        return self._in_contact(nominal, stamp_s, events, fresh=True)
 
-    def _in_contact(self, nominal: Array, stamp_s: float, events: list[TissueEvent]) -> tuple[Array, float]:
+    def _in_contact(self, nominal: Array, stamp_s: float, events: list[TissueEvent],
+                    fresh: bool = False) -> tuple[Array, float]:
         contact = self._contact
         assert contact is not None
-        if float((nominal - contact.point_m) @ contact.normal) > 0.0:  # lifted off
+        # A contact made in this very step is kept for this step: a grazing approach can put the nominal tip
+        # below the surface yet on the outer side of the contact plane, and re-testing lift-off here would
+        # bounce between free and contact forever (it did: RecursionError, seed 347).
+        if not fresh and float((nominal - contact.point_m) @ contact.normal) > 0.0:  # lifted off
             self.state, self._contact, self._vein = "free", None, None
             return self._from_free(nominal, stamp_s, events)
         tip, force, _, drag = self._press(nominal, contact)

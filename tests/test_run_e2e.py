@@ -99,3 +99,13 @@ def test_a_failed_tree_runs_its_abort_policy(tmp_path: Path) -> None:
     assert summary["status"] == "failure"
     assert "not aligned within 0.5 s" in summary["reason"]
     assert "abort policy: completed" in summary["reason"]
+
+
+def test_grazing_contact_does_not_crash_the_simulator(tmp_path: Path) -> None:
+    """Regression: on eye 347 a grazing contact bounced between free and contact until RecursionError."""
+    out = tmp_path / "run.json"
+    proc = subprocess.run(_rvc("run", str(ROOT / "trees/cannulation.yaml"), "--seed", "347", "--no-record",
+                               "--json", str(out)), capture_output=True, text=True, timeout=240, cwd=ROOT)
+    summary = json.loads(out.read_text())
+    assert summary["status"] != "device_lost", summary["reason"]
+    assert proc.returncode in (0, 1)
