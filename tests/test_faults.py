@@ -41,6 +41,9 @@ from rvc_bt.transport.session import TransportConfig, open_session
 
 DEV, RVC = Keys("dev"), Keys("rvc")
 TREE = REPO_ROOT / "trees/cannulation.yaml"
+# An eye whose undisturbed cannulation is clean (success, one puncture, no double puncture): seeds 1000-1019
+# were run as a batch; a fault must not make it worse.
+SEED = 1002
 STATE_TIMEOUT_S = 5.0  # Executive.state_timeout_s
 EXIT_MARGIN_S = 30.0  # loaded 2-core box: halting, abort attempt, recording close
 pytestmark = pytest.mark.timeout(240)
@@ -158,7 +161,7 @@ class Rig:
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[Rig]:
     sim_ep, exec_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    sim = spawn_python(["sim", "--seed", "5", "--listen", sim_ep, "--ns", "dev", "--log-format", "json",
+    sim = spawn_python(["sim", "--seed", str(SEED), "--listen", sim_ep, "--ns", "dev", "--log-format", "json",
                         "--log-level", "warning"], module=True)
     relay: Relay | None = None
     try:
@@ -415,9 +418,9 @@ def test_a_detector_that_raises_fails_the_trial_safely(tmp_path: Path, monkeypat
 
     monkeypatch.setattr(NccContactDetector, "update", broken_update)
     recording = tmp_path / "detector.mcap"
-    attachment = RecordingAttachment(recording, {"seed": 5, "tree": str(TREE)})
+    attachment = RecordingAttachment(recording, {"seed": SEED, "tree": str(TREE)})
     try:
-        result = run_trial(TrialOptions(tree=load_tree(TREE), seed=5, attach=attachment, max_duration_s=40.0))
+        result = run_trial(TrialOptions(tree=load_tree(TREE), seed=SEED, attach=attachment, max_duration_s=40.0))
     finally:
         attachment.close(None)
     assert calls["n"] > 0, "the detector was never armed"

@@ -16,7 +16,7 @@ from rvc_bt.report.series import trial_series
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Emulates the attach hook the lead adds to run_trial: the recorder gets on_tick and the trial's session.
+# One recorded trial through run_trial's attach hook (what `rvc-bt run --record` does).
 RECORD = r"""
 import json, sys
 from pathlib import Path
@@ -25,13 +25,7 @@ from rvc_bt.recording.attach import RecordingAttachment
 from rvc_bt.tree.load import load_tree
 tree, seed, out = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])
 attach = RecordingAttachment(out, {"seed": seed, "tree": tree})
-Base = session.Executive
-class Hooked(Base):
-    def __init__(self, root, link, robot, pipeline, snapshots, entries, **kw):
-        super().__init__(root, link, robot, pipeline, snapshots, entries,
-                         on_tick=attach(link, pipeline.context, snapshots.trial_id), **kw)
-session.Executive = Hooked
-res = session.run_trial(session.TrialOptions(tree=load_tree(Path(tree), []), seed=seed))
+res = session.run_trial(session.TrialOptions(tree=load_tree(Path(tree), []), seed=seed, attach=attach))
 attach.close({"status": res.outcome.status, **res.metrics})
 print(json.dumps(res.metrics))
 """
