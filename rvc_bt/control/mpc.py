@@ -71,7 +71,7 @@ class MpcSettings:
     smoothness_weight: float = 1e-2
     effort_weight: float = 1e-4
     max_iter: int = 1000
-    eps_abs: float = 1e-4
+    eps_abs: float = 1e-2  # rows are in µm or fractions of a limit: 10 nm, 1 % (measured: p99 solve 0.6 → 0.2 ms)
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
