@@ -109,3 +109,24 @@ def test_grazing_contact_does_not_crash_the_simulator(tmp_path: Path) -> None:
     summary = json.loads(out.read_text())
     assert summary["status"] != "device_lost", summary["reason"]
     assert proc.returncode in (0, 1)
+
+
+def test_a_goal_off_every_vein_is_refused_before_anything_moves() -> None:
+    import cv2
+    import numpy as np
+
+    from rvc_bt.executive.goal_picker import vessel_mask
+    from sim.render import MicroscopeRenderer, NeedleRenderState
+    from sim.robot_description import NeedleRobotSpec
+    from sim.scene import make_scene
+
+    holder, elbow, tip = NeedleRobotSpec().home_points_m()
+    image = MicroscopeRenderer(make_scene(1)).render(NeedleRenderState(holder, elbow, tip), 0)
+    far = cv2.distanceTransform(255 - vessel_mask(image), cv2.DIST_L2, 5)[100:380, 380:600]
+    v, u = np.unravel_index(int(np.argmax(far)), far.shape)
+    assert far[v, u] > 15  # a point well away from every vein of this eye
+    proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "1", "--no-record",
+                               "--goal", f"{u + 380},{v + 100}"), capture_output=True, text=True, timeout=120,
+                          cwd=ROOT)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "not on a vein" in proc.stderr

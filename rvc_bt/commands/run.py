@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="simulator seed (eye, veins, noise)")
     parser.add_argument("--goal", help="goal pixel X,Y, or `console` to wait for a click in the web console; "
                                        "default: a vein near the tip, found in the first frame")
+    parser.add_argument("--allow-off-vein", action="store_true",
+                        help="accept a --goal that is not on a vein (refused by default, before anything moves)")
     parser.add_argument("--realtime", action="store_true", help="wall-clock time instead of lockstep")
     add_set_argument(parser)
     parser.add_argument("--calibration", type=Path, help="camera-robot calibration file (rvc-bt calibrate)")
@@ -64,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     transport = TransportConfig.from_args(args) if networked else None
     options = TrialOptions(tree=tree, seed=args.seed, goal_px=goal, realtime=args.realtime, transport=transport,
                            listen=tuple(args.listen), ns=args.ns, goal_from_console=args.goal == "console",
+                           require_vein=not args.allow_off_vein,
                            calibration_file=args.calibration, weights_file=args.weights,
                            max_duration_s=args.max_duration, motion=args.motion)
     recording: Path | None = None

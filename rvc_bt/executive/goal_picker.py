@@ -51,3 +51,13 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
     score = distance[vs, us] - 0.01 * reach
     best = int(np.argmax(np.where(ok, score, -np.inf)))
     return float(us[best]), float(vs[best])
+
+
+def on_a_vein(image_bgr: NDArray[np.uint8], goal_px: tuple[float, float], tolerance_px: float = 4.0) -> bool:
+    """Whether a vessel-mask pixel lies within `tolerance_px` of the goal (a goal must be on a vein)."""
+    mask = vessel_mask(image_bgr)
+    height, width = mask.shape
+    u, v = int(round(goal_px[0])), int(round(goal_px[1]))
+    r = int(np.ceil(tolerance_px))
+    window = mask[max(v - r, 0):min(v + r + 1, height), max(u - r, 0):min(u + r + 1, width)]
+    return bool(window.size and window.max() > 0)

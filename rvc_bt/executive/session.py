@@ -19,7 +19,7 @@ from rvc_bt.control.mpc import MpcSettings, RcmMpc
 from rvc_bt.errors import UsageError
 from rvc_bt.executive.context import Context
 from rvc_bt.executive.device_link import DeviceLink
-from rvc_bt.executive.goal_picker import pick_goal
+from rvc_bt.executive.goal_picker import on_a_vein, pick_goal
 from rvc_bt.executive.perception_pipeline import PerceptionPipeline
 from rvc_bt.executive.robot_link import RobotLink
 from rvc_bt.executive.runner import Executive, RunOutcome
@@ -44,6 +44,7 @@ class TrialOptions:
     seed: int = 0
     goal_px: tuple[float, float] | None = None
     goal_from_console: bool = False  # wait for a click in the console instead of choosing a goal
+    require_vein: bool = True  # refuse a --goal that is not on a vein in the first frame
     realtime: bool = False
     transport: TransportConfig | None = None  # None: start the embedded simulator
     listen: tuple[str, ...] = ()  # embedded mode: where viewers (watch, console) can connect
@@ -149,6 +150,9 @@ def run_trial(options: TrialOptions) -> TrialResult:
             u, v = context.goal_px
             if not (0 <= u < camera.width and 0 <= v < camera.height):
                 raise UsageError(f"--goal {u:g},{v:g}: off the {camera.width}x{camera.height} image")
+            if frame is not None and options.require_vein and not on_a_vein(frame.image, context.goal_px):
+                raise UsageError(f"--goal {u:g},{v:g}: not on a vein in the first frame (no vessel within 4 px); "
+                                 "click on a vein, or pass --allow-off-vein for a deliberate target")
         elif embedded and frame is not None and not options.goal_from_console:
             tip = context.perception.tip
             if tip is not None and tip.uv_px is not None:
