@@ -56,24 +56,28 @@ def load_document(path: Path, problems: list[Problem], params: YMap | None = Non
     if "root" not in data:
         problems.append(Problem(top, "", "missing required key 'root' (the tree's top node)"))
         return None
-    root = data["root"]
-    if not isinstance(root, YMap):
-        problems.append(Problem(data.value_loc("root"), "root",
-                                f"expected a node mapping (e.g. `sequence: NAME`), got {_type(root)}"))
+    root = _top_node(data, "root", "sequence: NAME", values, path, chain, problems)
+    if root is None:
+        return None
+    abort = None
+    if data.get("abort") is not None:
+        abort = _top_node(data, "abort", "skill: Retract", values, path, chain, problems)
+        if abort is None:
+            return None
+    return Document(path, name, root, abort) if ok else None
+
+
+def _top_node(data: YMap, key: str, example: str, values: dict[str, Any] | None, path: Path,
+              chain: tuple[Path, ...], problems: list[Problem]) -> Any:
+    """The top-level node under `key` (root or abort), substituted and include-expanded; None if unusable."""
+    node = data[key]
+    if not isinstance(node, YMap):
+        problems.append(Problem(data.value_loc(key), key,
+                                f"expected a node mapping (e.g. `{example}`), got {_type(node)}"))
         return None
     if values is not None:
-        root = _substitute(root, values, data.value_loc("root"), "root", problems)
-    root = _expand(root, "root", path, (*chain, path.resolve()), problems)
-    abort = data.get("abort")
-    if abort is not None:
-        if not isinstance(abort, YMap):
-            problems.append(Problem(data.value_loc("abort"), "abort",
-                                    f"expected a node mapping (e.g. `skill: Retract`), got {_type(abort)}"))
-            return None
-        if values is not None:
-            abort = _substitute(abort, values, data.value_loc("abort"), "abort", problems)
-        abort = _expand(abort, "abort", path, (*chain, path.resolve()), problems)
-    return Document(path, name, root, abort) if ok else None
+        node = _substitute(node, values, data.value_loc(key), key, problems)
+    return _expand(node, key, path, (*chain, path.resolve()), problems)
 
 
 def _type(value: Any) -> str:
