@@ -114,13 +114,14 @@ def _summary(args: argparse.Namespace, tree: Any, result: Any, recording: Path |
         "trial_id": result.trial_id,
         "tree": str(args.tree),
         "status": result.outcome.status,
-        "reason": result.outcome.reason,
+        "reason": result.outcome.reason + _truth_verdict(result.outcome.success, procedure_ok, m),
         "goal_px": result.shared.get("goal_px"),
         "xy_error_um": m.get("xy_error_um"),
         "contact_overshoot_um": m.get("contact_overshoot_um"),
         "puncture_overshoot_um": m.get("puncture_overshoot_um"),
         "duration_s": result.outcome.duration_s,
         "double_puncture": m.get("double_puncture"),
+        "false_puncture": m.get("puncture_detected_before_true_puncture"),
         "tissue_damage": m.get("tissue_damage"),
         "rcm_error_max_um": m.get("rcm_error_max_um"),
         "recording": str(recording) if recording is not None else None,
@@ -141,6 +142,18 @@ def _print(summary: dict[str, Any]) -> None:
         print(f"  recording {summary['recording']}")
 
 
+def _truth_verdict(tree_succeeded: bool, procedure_ok: bool, metrics: dict[str, Any]) -> str:
+    """Why a tree that succeeded is still a failed procedure, from the simulator's truth ('' otherwise)."""
+    if not tree_succeeded or procedure_ok:
+        return ""
+    found = [text for key, text in (("double_puncture", "double puncture"), ("tissue_damage", "tissue damage"),
+                                    ("puncture_detected_before_true_puncture", "false puncture detection"))
+             if metrics.get(key)]
+    if not found and metrics.get("punctures", 0) < 1:
+        found = ["no puncture"]
+    return f"; but the simulator's truth shows {', '.join(found)}"
+
+
 def procedure_succeeded(tree_succeeded: bool, metrics: dict[str, Any], inserts: bool) -> bool:
     """The tree succeeded and, where the simulator's truth is known, it shows a clean cannulation."""
     if not tree_succeeded:
@@ -149,6 +162,8 @@ def procedure_succeeded(tree_succeeded: bool, metrics: dict[str, Any], inserts: 
         return True
     if metrics.get("double_puncture") or metrics.get("tissue_damage"):
         return False
+    if metrics.get("puncture_detected_before_true_puncture"):
+        return False  # the tree stopped inserting on a false detection
     return not inserts or metrics.get("punctures", 0) >= 1
 
 

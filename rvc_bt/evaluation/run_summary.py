@@ -87,6 +87,8 @@ def summarize_run(truth: TruthMonitor, shared: dict[str, Any], px_per_mm: float)
             out["puncture_overshoot_um"] = (z_true - z_stop) * 1e6
     out["contact_detected_before_true_contact"] = bool(
         "contact_stamp_s" in shared and (contact is None or shared["contact_stamp_s"] < contact["stamp_s"] - 1e-9))
+    out["puncture_detected_before_true_puncture"] = bool(
+        "puncture_stamp_s" in shared and (puncture is None or shared["puncture_stamp_s"] < puncture["stamp_s"] - 1e-9))
     out["punctures"] = truth.count("puncture")
     out["double_puncture"] = truth.count("double_puncture") > 0
     out["tissue_damage"] = truth.count("tissue_damage") > 0
