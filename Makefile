@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The demo's own verdict (exit 1: the procedure failed on this eye) is printed, not turned into make's error;
+# bad input (2) or a crash still fails.
 demo: $(STAMP)
-	$(BIN)/rvc-bt run trees/cannulation.yaml
+	$(BIN)/rvc-bt run trees/cannulation.yaml || test $$? -eq 1
 
 lint: $(STAMP)
 	$(BIN)/ruff check rvc_bt sim drivers tests
