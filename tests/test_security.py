@@ -124,7 +124,9 @@ def _simulator(config: Path, listen: str, netns: str | None = None) -> Iterator[
         stop_process(proc)
 
 
-def _check_only_the_executive_moves_the_robot(secured: Secured, endpoint: str, netns: str | None = None) -> None:
+def _check_only_the_executive_moves_the_robot(secured: Secured, endpoint: str,
+                                               netns: str | None = None) -> tuple[int, int]:
+    """Run every client against the secured device; returns (steps the viewer made, steps the executive made)."""
     plain, _ = _client(secured.plain, endpoint, "executive", netns)
     assert _parse(plain) == {"no state": []} or "no" in _parse(plain), f"no login but got states: {plain}"
     wrong = _configs_wrong_password(secured)
@@ -135,11 +137,13 @@ def _check_only_the_executive_moves_the_robot(secured: Secured, endpoint: str, n
     assert "first" in seen, f"the viewer login should read the state: {out} {err[-2000:]}"
     assert seen["first"][0] == seen["last"][0] == "0", f"a viewer's command stepped the robot: {out}"
     assert seen["first"][1] == seen["last"][1]
+    viewer_steps = int(seen["last"][0])
     out, err = _client(secured.executive, endpoint, "executive", netns)
     seen = _parse(out)
     assert "last" in seen, f"the executive login got no state: {out} {err[-2000:]}"
     assert int(seen["last"][0]) >= 10, f"the executive's commands did not step the robot: {out}"
     assert float(seen["last"][1]) > float(seen["first"][1]) + 1e-6, f"the robot did not move up: {out}"
+    return viewer_steps, int(seen["last"][0])
 
 
 def _configs_wrong_password(secured: Secured) -> Path:
@@ -152,7 +156,8 @@ def _configs_wrong_password(secured: Secured) -> Path:
 def test_only_the_executive_login_can_move_the_robot(secured: Secured) -> None:
     endpoint = f"tls/localhost:{free_port()}"
     with _simulator(secured.device, endpoint):
-        _check_only_the_executive_moves_the_robot(secured, endpoint)
+        viewer_steps, executive_steps = _check_only_the_executive_moves_the_robot(secured, endpoint)
+    assert viewer_steps == 0 and executive_steps >= 10
 
 
 def _netns_permitted() -> str | None:
@@ -202,4 +207,6 @@ def test_secured_zenoh_across_network_namespaces(secured: Secured,
     dev, exe, device_ip = two_namespaces
     port = free_port()
     with _simulator(secured.device, f"tls/{device_ip}:{port}", netns=dev):
-        _check_only_the_executive_moves_the_robot(secured, f"tls/{device_ip}:{port}", netns=exe)
+        viewer_steps, executive_steps = _check_only_the_executive_moves_the_robot(
+            secured, f"tls/{device_ip}:{port}", netns=exe)
+    assert viewer_steps == 0 and executive_steps >= 10

@@ -31,7 +31,7 @@ def rss_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     except OSError:
-        pass
+        pass  # no /proc (not Linux): fall through to getrusage below
     return peak_rss_mb()
 
 

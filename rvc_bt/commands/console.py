@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         console.serve_forever()
     except KeyboardInterrupt:
-        pass
+        pass  # Ctrl-C is how the console is meant to stop; close() runs below
     finally:
         console.close()
     return 0

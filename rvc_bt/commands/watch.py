@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
             if args.once:
                 break
     except KeyboardInterrupt:
-        pass
+        pass  # Ctrl-C is how a viewer quits; the session closes below
     finally:
         sub.close()
         session.close()

@@ -85,7 +85,7 @@ class Registry:
         try:
             return self._classes[kind][name]
         except KeyError:
-            pass
+            pass  # not registered: the error below names the nearest registered names
         broken = self.broken.get((kind, name))
         if broken is not None:
             raise UsageError(f"{kind} {name!r} is installed ({broken.target}) but failed to load: {broken.error}")
