@@ -28,6 +28,9 @@ GOAL_BORDER_PX = 60.0
 GOAL_CLEARANCE_M = 150e-6
 GOAL_X_RANGE_M = (-1.2e-3, 2.0e-3)
 GOAL_MIN_SPACING_M = 100e-6
+# A goal's vein runs within this angle of the needle's approach (seen from above), as a surgeon picks it: a
+# needle at ~25° to the retina crossing a vein at a steep angle has only ~35 µm of lumen before the far wall.
+GOAL_MAX_APPROACH_ANGLE_DEG = 25.0
 SCENE_MARGIN_M = 0.5e-3
 MIN_GOAL_POINTS = 20
 VEIN_GRID_CELL_M = 25e-6
@@ -141,6 +144,7 @@ class EyeScene:
             ok &= (pts[:, 0] >= GOAL_X_RANGE_M[0]) & (pts[:, 0] <= GOAL_X_RANGE_M[1])
             idx = np.arange(pts.shape[0])
             ok &= (idx >= 5) & (idx <= pts.shape[0] - 6)  # away from a branch's free end
+            ok &= _aligned_with_approach(pts, np.asarray(self.eye.trocar_m, dtype=np.float64)[:2])
             for j, other in enumerate(self.veins):
                 if j == i or not ok.any():
                     continue
@@ -223,6 +227,19 @@ def random_appearance(rng: np.random.Generator) -> FundusAppearance:
         needle_brightness=rng.uniform(0.85, 1.1),
         texture_seed=int(rng.integers(0, 2**31 - 1)),
     )
+
+
+def _aligned_with_approach(pts_m: NDArray[np.float64], trocar_xy_m: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Per centreline point: the vein's heading is within GOAL_MAX_APPROACH_ANGLE_DEG of the needle's approach.
+
+    The needle's tip segment points, seen from above, along the line from the trocar to the tip.
+    """
+    xy = pts_m[:, :2]
+    heading = np.gradient(xy, axis=0)
+    approach = xy - trocar_xy_m[None, :]
+    cos = np.abs(np.einsum("ij,ij->i", heading, approach))
+    cos /= np.maximum(np.linalg.norm(heading, axis=1) * np.linalg.norm(approach, axis=1), 1e-30)
+    return np.asarray(cos >= math.cos(math.radians(GOAL_MAX_APPROACH_ANGLE_DEG)))
 
 
 def make_scene(seed: int, camera: CameraModel | None = None, eye: EyeGeometry | None = None) -> EyeScene:

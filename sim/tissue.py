@@ -63,8 +63,11 @@ class SceneLike(Protocol):
 class TissueParams:
     """Stiffnesses and damage thresholds (SI units)."""
 
-    needle_stiffness_n_m: float = 100.0
-    vein_stiffness_n_m: float = 200.0
+    # Stiff enough that the push stored at the strongest wall's puncture (12 mN / ~171 N/m ≈ 70 µm along
+    # the normal) is released into the lumen or onto the lower wall without passing it, and reachable
+    # within the trees' 300 µm insertion budget; soft enough that the vein visibly indents.
+    needle_stiffness_n_m: float = 300.0
+    vein_stiffness_n_m: float = 400.0
     vein_stiffness_spread: float = 0.2
     retina_stiffness_n_m: float = 200.0
     retina_damage_force_n: float = 3e-3
@@ -314,12 +317,16 @@ class TissueModel:
             return nominal.copy(), 0.0
         point = nominal.copy()
         prev = self._prev_nominal
-        if prev is not None:
-            h_prev, _ = self._height(prev)
-            if h_prev > 0.0:
-                point = prev + (h_prev / (h_prev - h)) * (nominal - prev)
-        z, vein = self.scene.surface_height_m(float(point[0]), float(point[1]))
-        point[2] = float(z)
+        h_prev = self._height(prev)[0] if prev is not None else 0.0
+        if prev is not None and h_prev >= 0.0:  # crossed the surface this step: contact where it crossed
+            point = prev + (h_prev / (h_prev - h)) * (nominal - prev)
+            z, vein = self.scene.surface_height_m(float(point[0]), float(point[1]))
+            point[2] = float(z)
+        else:
+            # Already below the undeformed surface (just lifted off an indentation, e.g. retracting over a
+            # vein's flank): the tissue is still pressed in here, so contact starts at the nominal tip with
+            # no stored push — raising the point to the surface would invent a force nobody applied.
+            z, vein = self.scene.surface_height_m(float(point[0]), float(point[1]))
         if vein is None:
             self._contact = self._retina_contact(point)
             self.state, self._vein = "retina_contact", None

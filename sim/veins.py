@@ -120,8 +120,8 @@ def _radius_profile(rng: np.random.Generator, count: int, r0_m: float, taper_per
 
 
 def _wall(rng: np.random.Generator) -> tuple[float, float]:
-    """Per-vein puncture force (log-uniform 1.5–15 mN, so subtle and strong walls occur) and wall thickness."""
-    force = float(math.exp(rng.uniform(math.log(1.5e-3), math.log(15e-3))))
+    """Per-vein puncture force (log-uniform 1.5–12 mN, so subtle and strong walls occur) and wall thickness."""
+    force = float(math.exp(rng.uniform(math.log(1.5e-3), math.log(12e-3))))
     return force, float(rng.uniform(10e-6, 15e-6))
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -71,7 +72,7 @@ def test_vein_diameters_lie_in_60_to_120_um(seed: int) -> None:
         assert 2 * vein.radius_m.min() >= 60e-6 and 2 * vein.radius_m.max() <= 120e-6
         spacing = np.linalg.norm(np.diff(vein.centreline_m, axis=0), axis=1)
         assert np.all((spacing > 20e-6) & (spacing < 50e-6))
-        assert 1.5e-3 <= vein.puncture_force_n <= 15e-3
+        assert 1.5e-3 <= vein.puncture_force_n <= 12e-3
         assert 10e-6 <= vein.wall_thickness_m <= 15e-6
 
 
@@ -165,3 +166,20 @@ def test_surface_height_lookup_matches_brute_force(seed: int) -> None:
             if d < r and retina + r + np.sqrt(r * r - d * d) > best:
                 best, index = retina + r + np.sqrt(r * r - d * d), i
         assert scene.surface_height_m(x, y) == (pytest.approx(best, abs=1e-12), index)
+
+
+def test_goal_points_lie_on_veins_running_along_the_needle_approach() -> None:
+    from sim.scene import GOAL_MAX_APPROACH_ANGLE_DEG
+
+    limit = math.cos(math.radians(GOAL_MAX_APPROACH_ANGLE_DEG)) - 1e-9
+    for seed in range(6):
+        scene = make_scene(seed)
+        trocar_xy = np.asarray(scene.eye.trocar_m)[:2]
+        for x, y, index in scene.goal_points_m():
+            vein = scene.veins[int(index)]
+            k = int(np.argmin(np.hypot(*(vein.centreline_m[:, :2] - (x, y)).T)))
+            heading = vein.centreline_m[k + 1, :2] - vein.centreline_m[k - 1, :2]
+            approach = np.array([x, y]) - trocar_xy
+            cos = abs(heading @ approach) / (np.linalg.norm(heading) * np.linalg.norm(approach))
+            angle_deg = math.degrees(math.acos(min(cos, 1.0)))
+            assert cos >= limit, f"seed {seed}: goal ({x:.6f}, {y:.6f}) crosses the approach at {angle_deg:.0f}°"

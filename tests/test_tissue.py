@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -14,8 +15,8 @@ from sim.tissue import TissueModel, TissueParams
 
 RADIUS = 50e-6
 WALL = 10e-6
-PUNCTURE_N = 3e-3
-K_NEEDLE = 100.0
+PUNCTURE_N = 6e-3
+K_NEEDLE = TissueParams().needle_stiffness_n_m
 
 
 @dataclass
@@ -110,7 +111,7 @@ def test_puncture_at_threshold_then_lumen_follows_nominal() -> None:
 
 def test_strong_puncture_pops_further_than_subtle() -> None:
     pops = []
-    for force in (1.5e-3, 4e-3):
+    for force in (1.5e-3, 6e-3):
         scene = FakeScene()
         scene.veins[0].puncture_force_n = force
         model = TissueModel(scene, seed=0, params=TissueParams(vein_stiffness_spread=0.0))
@@ -209,7 +210,8 @@ def test_deterministic_per_seed_and_stiffness_randomized() -> None:
     b = [(s.tip_m.tobytes(), s.state, s.force_n) for s in run(tissue(seed=3, spread=0.2), path)]
     assert a == b
     ks = {tissue(seed=s, spread=0.2).vein_stiffness_n_m[0] for s in range(8)}
-    assert len(ks) == 8 and all(160.0 <= k <= 240.0 for k in ks)
+    k0 = TissueParams().vein_stiffness_n_m
+    assert len(ks) == 8 and all(0.8 * k0 <= k <= 1.2 * k0 for k in ks)
 
 
 def test_step_is_fast() -> None:
@@ -224,7 +226,7 @@ def test_step_is_fast() -> None:
 def test_stuck_tip_skids_forward_along_the_axis_past_static_friction() -> None:
     model = tissue()
     axis = np.array([0.9, 0.0, -0.42])
-    path = vertical(0.0, TOP + 5e-6, TOP - 40e-6, step=0.5e-6)
+    path = vertical(0.0, TOP + 5e-6, TOP - 30e-6, step=0.5e-6)
     steps = [model.step(p, stamp_s=i / 60.0, tip_axis=axis) for i, p in enumerate(path)]
     p = model.params
     for s in steps:
@@ -235,7 +237,7 @@ def test_stuck_tip_skids_forward_along_the_axis_past_static_friction() -> None:
         assert s.skid_m == pytest.approx(expected, abs=1e-12)
         assert s.tip_m[0] == pytest.approx(expected, abs=1e-12)  # forward along +X only, y untouched
         assert s.tip_m[1] == pytest.approx(0.0, abs=1e-12)
-    assert steps[-1].skid_m > 0.0  # 40 µm of push is past what the friction holds
+    assert steps[-1].skid_m > 0.0  # 30 µm of push is past what the friction holds
     assert next(s for s in steps if s.state == "contact").skid_m == 0.0  # first touch: stuck
 
 
@@ -244,3 +246,24 @@ def test_bow_side_is_seeded_per_eye_and_vein() -> None:
     assert sides == {-1, 1}
     a, b = tissue(seed=7), tissue(seed=7)
     assert a.step(np.zeros(3), 0.0).bow_side == b.step(np.zeros(3), 0.0).bow_side
+
+
+def test_retracting_over_the_vein_flank_never_builds_force_or_punctures() -> None:
+    # Regression (seed 0 of `rvc-bt run`): pulling back along the needle axis over a vein's flank, the
+    # undeformed surface rises under the nominal tip faster than the tip rises (flank slope 0.75 > axis
+    # slope 0.47). The model used to re-contact at the undeformed surface above the tip, inventing a push
+    # that grew to a puncture while the robot retracted.
+    model = tissue()
+    axis = np.array([0.9, 0.0, -0.42])
+    axis /= np.linalg.norm(axis)
+    contact = np.array([30e-6, 0.0, RADIUS + math.sqrt(RADIUS**2 - 30e-6**2)])
+    n_in, n_out = 160, 240
+    insert = np.stack([contact + t * axis for t in np.linspace(-40e-6, 25e-6, n_in)])
+    retract = np.stack([contact + t * axis for t in np.linspace(25e-6, -100e-6, n_out)])
+    steps = [model.step(p, stamp_s=i / 60.0, tip_axis=axis) for i, p in enumerate(np.vstack([insert, retract]))]
+    assert max(s.force_n for s in steps[:n_in]) > 1e-3  # it did press on the vein
+    back = steps[n_in:]
+    assert not events_of(back, "puncture") and not events_of(steps, "puncture")
+    forces = [s.force_n for s in back]
+    assert all(b <= a + 1e-12 for a, b in itertools.pairwise(forces)), "force grew while retracting"
+    assert back[-1].state == "free" and back[-1].force_n == 0.0

@@ -34,7 +34,7 @@ from rvc_bt.puncture.detector import ConfirmationRule, PunctureDetector
 from rvc_bt.stats import summarize
 
 INSERT_SPEED_M_S = 0.2e-3  # along the tip axis (≈ 0.085 mm/s in Z at 25°): ~2.8 µm of Z per frame
-MAX_INSERTION_M = 0.9e-3  # the strongest walls (15 mN) need ~0.55 mm of axial travel
+MAX_INSERTION_M = 0.4e-3  # the strongest walls (12 mN) need ~0.2 mm of axial travel
 SAFETY_TRAVEL_M = 60e-6  # evaluation stops this far (Z) past the true puncture and counts a miss
 STOP_HOLD_STEPS = 12
 # Targets of issue 5 on unseen seeds: overshoot median / max, false punctures as a fraction of runs.
