@@ -1,12 +1,16 @@
 """Choose a goal on a vein from pixels alone, for `rvc-bt run` without `--goal` (a stand-in for the click).
 
 Veins are dark, elongated and 8–16 px wide at 136 px/mm: a black-hat of the green channel, thresholded,
-gives a vessel mask; its distance transform gives centrelines with their half widths. The pick is the
-widest centreline point within reach of the tip, away from the needle and its shadow and from the
-image border. No simulator truth is used.
+gives a vessel mask; its distance transform gives centrelines with their half widths, and the structure
+tensor of the mask the local vein direction. The pick is the widest centreline point within reach of the
+tip, away from the needle and its shadow and from the image border, on a vein that runs along the needle's
+approach (as a surgeon picks it: a needle at ~25° to the retina crossing a vein steeply has only a few tens
+of µm of lumen before the far wall). No simulator truth is used.
 """
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
@@ -25,10 +29,32 @@ def vessel_mask(image_bgr: NDArray[np.uint8], kernel_px: int = 31) -> NDArray[np
     return np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)), dtype=np.uint8)
 
 
+def vein_direction(mask: NDArray[np.uint8], sigma_px: float = 6.0) -> NDArray[np.float64]:
+    """Per pixel, the angle (rad, image axes, modulo π) along which the masked vessel runs.
+
+    The mask's gradients point across a vessel; the structure tensor's dominant orientation is that
+    across-direction, and the vessel runs perpendicular to it.
+    """
+    m = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), 2.0)
+    gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
+    jxx = cv2.GaussianBlur(gx * gx, (0, 0), sigma_px)
+    jyy = cv2.GaussianBlur(gy * gy, (0, 0), sigma_px)
+    jxy = cv2.GaussianBlur(gx * gy, (0, 0), sigma_px)
+    across = 0.5 * np.arctan2(2.0 * jxy, jxx - jyy)
+    return np.asarray(across + math.pi / 2.0, dtype=np.float64)
+
+
 def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reach_px: float = 180.0,
               min_half_width_px: float = 3.5, border_px: int = 40,
-              needle_keepout_px: float = 40.0) -> tuple[float, float]:
-    """Return a goal pixel (u, v) on a vein near the tip; UsageError when there is none."""
+              needle_keepout_px: float = 40.0, approach_from_uv_px: tuple[float, float] | None = None,
+              max_approach_angle_deg: float = 25.0) -> tuple[float, float]:
+    """Return a goal pixel (u, v) on a vein near the tip; UsageError when there is none.
+
+    `approach_from_uv_px`: where the needle comes from in the image (the trocar's pixel, usually off the
+    image); when given, only points whose vein runs within `max_approach_angle_deg` of the line from there
+    are chosen, unless no such point is in reach (then the best-aligned one is, with a smaller score).
+    """
     height, width = image_bgr.shape[:2]
     mask = vessel_mask(image_bgr)
     distance = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
@@ -49,6 +75,12 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
                          "pass --goal X,Y")
     # Prefer wide, straight-ish vein points (high distance) that are close to the tip.
     score = distance[vs, us] - 0.01 * reach
+    if approach_from_uv_px is not None:
+        along = vein_direction(mask)[vs, us]
+        au, av = us - approach_from_uv_px[0], vs - approach_from_uv_px[1]
+        cos = np.abs(np.cos(along) * au + np.sin(along) * av) / np.maximum(np.hypot(au, av), 1e-9)
+        aligned = cos >= math.cos(math.radians(max_approach_angle_deg))
+        score = score + np.where(aligned, 0.0, -100.0 * (1.0 - cos))  # misaligned only as a last resort
     best = int(np.argmax(np.where(ok, score, -np.inf)))
     return float(us[best]), float(vs[best])
 

@@ -161,7 +161,9 @@ def run_trial(options: TrialOptions) -> TrialResult:
                 uv = calibration.project(model.kinematics(np.asarray(first.q, dtype=float)).tip_m)
                 tip_uv = (float(uv[0]), float(uv[1]))
                 _log.warning("tip_not_visible_at_start", using="kinematic prior", tip_px=[round(c, 1) for c in tip_uv])
-            context.goal_px = pick_goal(frame.image, tip_uv)
+            trocar_uv = calibration.project(model.trocar_m[:2])
+            context.goal_px = pick_goal(frame.image, tip_uv,
+                                        approach_from_uv_px=(float(trocar_uv[0]), float(trocar_uv[1])))
             _log.info("goal_chosen", goal_px=[round(c, 1) for c in context.goal_px], source="vein picker")
         on_tick = options.attach(link, context, trial_id) if options.attach is not None else None
         snapshots = SnapshotStream(options.tree.root, link.publish_snapshot, trial_id, options.tree.name)

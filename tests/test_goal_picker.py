@@ -1,0 +1,53 @@
+"""The pixel-only goal picker: vessel direction and the preference for veins along the needle's approach."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from rvc_bt.errors import UsageError
+from rvc_bt.executive.goal_picker import pick_goal, vein_direction, vessel_mask
+
+
+def retina_with(lines: list[tuple[tuple[int, int], tuple[int, int], int]]) -> np.ndarray:
+    """A bright orange fundus with dark vessels drawn as thick lines ((u0, v0), (u1, v1), width px)."""
+    image = np.full((480, 640, 3), (60, 110, 190), np.uint8)
+    for a, b, width in lines:
+        cv2.line(image, a, b, (30, 40, 90), width, cv2.LINE_AA)
+    return cv2.GaussianBlur(image, (5, 5), 1.0)
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 75.0, 120.0])
+def test_vein_direction_follows_a_straight_vessel(angle_deg: float) -> None:
+    c, s = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
+    a = (int(320 - 200 * c), int(240 - 200 * s))
+    b = (int(320 + 200 * c), int(240 + 200 * s))
+    mask = vessel_mask(retina_with([(a, b, 12)]))
+    along = vein_direction(mask)[240, 320]
+    diff = abs(((along - math.radians(angle_deg)) + math.pi / 2) % math.pi - math.pi / 2)
+    assert math.degrees(diff) < 5.0
+
+
+def test_prefers_the_vein_running_along_the_approach_over_a_wider_crossing_one() -> None:
+    # Needle comes from far left (the trocar's pixel is off the image); a wide vertical vein and a thinner
+    # horizontal one are both in reach of the tip.
+    image = retina_with([((400, 60), (400, 420), 16), ((200, 330), (600, 330), 10)])
+    tip = (330.0, 260.0)
+    u, v = pick_goal(image, tip)
+    assert abs(u - 400) <= 3  # without the approach, the widest vein wins
+    u, v = pick_goal(image, tip, approach_from_uv_px=(-700.0, 240.0))
+    assert abs(v - 330) <= 3 and abs(u - 400) > 8  # the horizontal vein, not the crossing
+
+
+def test_falls_back_to_a_crossing_vein_when_no_aligned_one_is_in_reach() -> None:
+    image = retina_with([((400, 60), (400, 420), 14)])
+    u, _ = pick_goal(image, (330.0, 240.0), approach_from_uv_px=(-700.0, 240.0))
+    assert abs(u - 400) <= 3
+
+
+def test_no_vein_at_all_is_a_usage_error() -> None:
+    with pytest.raises(UsageError, match="no vein"):
+        pick_goal(np.full((480, 640, 3), 128, np.uint8), (320.0, 240.0))
