@@ -1,9 +1,11 @@
 """`bench_latency`: frame arrival → command published, inside one executive process, with and without a
 puncture-CNN inference in the tick.
 
-`LatencyProbe` stamps each frame as it arrives on the executive's Zenoh session (its own subscriber) and,
-from the Executive's `on_tick` hook (called right after the tick's command went out), the tick that first
-processed that frame. A tick ran the CNN when the puncture detector's `update` was called in it.
+`LatencyProbe` stamps each frame as it arrives on the executive's Zenoh session (its own subscriber) and
+ends the interval at the stamp `RobotLink.flush` takes right after the command of the tick that first
+processed that frame was published (`RobotLink.sent_perf_s`), read from the Executive's `on_tick` hook.
+Work the loop does after the command (snapshot, hooks, GC) is therefore not counted, as the device no
+longer waits for it. A tick ran the CNN when the puncture detector's `update` was called in it.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from rvc_bt.transport.codec import PREFIX_BYTES, RobotCommand, RobotState
 from rvc_bt.transport.keys import Keys
 
 _PREFIX = struct.Struct("<4sHHI")
+_MAX_PENDING = 64  # frames stamped but not yet parsed (only grows if no tick runs)
 
 
 class _CountedDetector:
@@ -45,7 +48,8 @@ class LatencyProbe:
     def __init__(self) -> None:
         self.plain_ms: list[float] = []
         self.cnn_ms: list[float] = []
-        self._arrivals: dict[int, float] = {}
+        self._arrivals: dict[int, float] = {}  # frame seq → first arrival (perf_counter); main thread only
+        self._pending: list[tuple[float, Any]] = []  # (arrival, payload) from the Zenoh thread, not yet parsed
         self._lock = threading.Lock()
         self._sub: Any = None
         self._context: Any = None
@@ -66,30 +70,44 @@ class LatencyProbe:
         self._sub = session.declare_subscriber(keys.frame, self._on_frame)
 
     def _on_frame(self, sample: zenoh.Sample) -> None:
+        """Stamp the arrival and keep the payload; reading its seq (a copy of the whole image) waits until
+        after the command (`on_tick`), so the probe adds nothing to the path it measures."""
         now = time.perf_counter()
-        payload = sample.payload.to_bytes()
-        try:
-            header_len = _PREFIX.unpack_from(payload, 0)[3]
-            seq = int(json.loads(payload[PREFIX_BYTES:PREFIX_BYTES + header_len])["seq"])
-        except (struct.error, ValueError, KeyError, TypeError):
-            return
         with self._lock:
-            self._arrivals[seq] = now
+            self._pending.append((now, sample.payload))
+            del self._pending[:-_MAX_PENDING]
+
+    def _file_pending(self) -> None:
+        """Parse the seqs of the frames stamped so far; the first arrival of a seq counts (an idle device
+        repeats its last frame with the same seq)."""
+        with self._lock:
+            pending, self._pending = self._pending, []
+        for arrived, payload in pending:
+            data = payload.to_bytes()
+            try:
+                header_len = _PREFIX.unpack_from(data, 0)[3]
+                seq = int(json.loads(data[PREFIX_BYTES:PREFIX_BYTES + header_len])["seq"])
+            except (struct.error, ValueError, KeyError, TypeError):
+                continue
+            self._arrivals.setdefault(seq, arrived)
 
     def on_tick(self, _tick: int, _state: RobotState, _command: RobotCommand | None, _entries: dict) -> None:
-        """After each tick's command: if this tick processed a new frame, record arrival → now."""
+        """After each tick: if this tick processed a new frame, record arrival → its command's publication."""
         now = time.perf_counter()
+        robot = getattr(self._context, "robot", None)
+        sent = getattr(robot, "sent_perf_s", None)
+        end = sent if sent is not None else now
         frame = self._context.perception.frame if self._context is not None else None
         calls = self._counter.calls if self._counter is not None else 0
         cnn = calls > self._last_calls
         self._last_calls = calls
+        self._file_pending()
         if frame is None or frame.seq == self._last_seq:
             return
         self._last_seq = frame.seq
-        with self._lock:
-            arrived = self._arrivals.pop(frame.seq, None)
+        arrived = self._arrivals.pop(frame.seq, None)
         if arrived is not None:
-            (self.cnn_ms if cnn else self.plain_ms).append((now - arrived) * 1e3)
+            (self.cnn_ms if cnn else self.plain_ms).append((end - arrived) * 1e3)
 
     def close(self) -> None:
         if self._sub is not None:

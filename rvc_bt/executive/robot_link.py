@@ -49,6 +49,7 @@ class RobotLink:
         self._pending: Array | None = None
         self._pending_reason = ""
         self._state_wall_s: float | None = None
+        self.sent_perf_s: float | None = None  # time.perf_counter() right after the last command went out
         self.log = CommandLog()
         self.last_dq = np.zeros(n_joints)
 
@@ -98,6 +99,7 @@ class RobotLink:
                            deadline_s=stamp + self.deadline_periods * self.control_period_s,
                            dq=tuple(float(v) for v in values), sender=self.sender)
         self._publisher.put(cmd)
+        self.sent_perf_s = time.perf_counter()
         self.last_dq = values
         self.log.sent += 1
         self.log.last_reason = self._pending_reason or "hold"

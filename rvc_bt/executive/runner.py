@@ -1,9 +1,10 @@
 """The executive loop: one tree tick per robot state, perception on each new frame, one command per tick.
 
 Lockstep (the default with the embedded simulator) and real time run the same loop: wait for the next
-robot state, process the frame that belongs to it, tick the tree once, send the tick's command, publish a
-snapshot when the tree changed. It ends when the root succeeds or fails, on the time budget, on a silent
-device, or on Ctrl-C; in every case the running skill is halted and a zero-velocity command goes out.
+robot state, process the frame that belongs to it, tick the tree once, send the tick's command, and only
+then do what the command does not need (snapshot, the `on_tick` hook, garbage collection: `TickGc`). It
+ends when the root succeeds or fails, on the time budget, on a silent device, or on Ctrl-C; in every case
+the running skill is halted and a zero-velocity command goes out.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import py_trees
 
 from rvc_bt.errors import DeviceError
 from rvc_bt.executive.device_link import DeviceLink
+from rvc_bt.executive.gc_policy import TickGc
 from rvc_bt.executive.robot_link import RobotLink
 from rvc_bt.executive.snapshot import SnapshotStream
 from rvc_bt.log import get_logger
@@ -64,6 +66,7 @@ class Executive:
         self.abort_status: str | None = None
         self.ticks = 0
         self._last_frame_seq = -1
+        self.gc = TickGc()
 
     def _frame_for(self, state: RobotState) -> Frame | None:
         """The frame that belongs to this state: in lockstep wait for it when one is due."""
@@ -75,7 +78,11 @@ class Executive:
         return self.link.frames.latest()
 
     def run(self, max_duration_s: float) -> RunOutcome:
-        """Tick until the root finishes or the budget is spent (blocks)."""
+        """Tick until the root finishes or the budget is spent (blocks); no automatic GC meanwhile (`TickGc`)."""
+        with self.gc:
+            return self._run(max_duration_s)
+
+    def _run(self, max_duration_s: float) -> RunOutcome:
         tree = py_trees.trees.BehaviourTree(self.root)
         started_wall = time.monotonic()
         start_stamp: float | None = None
@@ -115,7 +122,10 @@ class Executive:
 
     def _tick(self, tree: py_trees.trees.BehaviourTree, root: py_trees.behaviour.Behaviour,
               last_seq: int) -> RobotState:
-        """One control step: next state, its frame, one tree tick, one command, snapshot, hook."""
+        """One control step: next state, its frame, one tree tick, one command; then snapshot, hook, GC.
+
+        Everything after `flush` is off the frame → command path: the device already has its command.
+        """
         state = self.link.wait_state(last_seq, self.state_timeout_s)
         self.robot.begin_tick(state)
         frame = self._frame_for(state)
@@ -130,6 +140,7 @@ class Executive:
             self.snapshots.maybe_publish(self.ticks, state.stamp_s, entries, root=root)
         if self.on_tick is not None:
             self.on_tick(self.ticks, state, command, entries)
+        self.gc.after_command()
         return state
 
     def _run_abort(self, last_seq: int) -> str:

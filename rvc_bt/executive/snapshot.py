@@ -56,7 +56,7 @@ class SnapshotStream:
         self.trial_id = trial_id
         self.tree_name = tree_name
         self.heartbeat_s = heartbeat_s
-        self._last_signature: tuple[tuple[str, str, str], ...] | None = None
+        self._last_signature: tuple[tuple[Any, ...], ...] | None = None
         self._last_sent_wall = 0.0
         self.sent = 0
 
@@ -71,7 +71,7 @@ class SnapshotStream:
                       root: py_trees.behaviour.Behaviour | None = None) -> bool:
         """Publish when the tree (or `root`, e.g. the abort policy) changed or the heartbeat is due."""
         top = root if root is not None else self.root
-        signature = tuple((str(n.id), n.status.value, n.feedback_message) for n in top.iterate())
+        signature = tuple((n.id, n.status, n.feedback_message) for n in top.iterate())  # no str(uuid): cheap
         changed = signature != self._last_signature
         now = time.monotonic()
         if not (force or changed or now - self._last_sent_wall >= self.heartbeat_s):

@@ -1,0 +1,114 @@
+"""The executive loop's order within a tick: the command is published before anything it does not need
+(snapshot, the on_tick hook, garbage collection), and no automatic GC runs on the frame → command path.
+Real py_trees, RobotLink, SnapshotStream and Executive; the device link and publisher are small fakes."""
+
+from __future__ import annotations
+
+import gc
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import py_trees
+
+from rvc_bt.executive.robot_link import RobotLink
+from rvc_bt.executive.runner import Executive
+from rvc_bt.executive.snapshot import SnapshotStream
+from rvc_bt.transport.codec import Frame, RobotCommand, RobotState
+
+N_JOINTS = 5
+
+
+@dataclass
+class Journal:
+    events: list[str] = field(default_factory=list)
+    gc_enabled_in_tick: list[bool] = field(default_factory=list)
+
+
+@dataclass
+class JournalPublisher:
+    journal: Journal
+    sent: list[RobotCommand] = field(default_factory=list)
+
+    def put(self, message: Any, **_kw: Any) -> None:
+        self.sent.append(message)
+        self.journal.events.append(f"command {message.seq}")
+
+
+class FakeFrames:
+    def latest(self) -> Frame | None:
+        return None
+
+
+class FakeLink:
+    """States seq 0, 1, 2, … at 60 Hz; a frame on every second state (30 Hz)."""
+
+    def __init__(self, journal: Journal) -> None:
+        self.journal = journal
+        self.frames = FakeFrames()
+
+    def wait_state(self, after_seq: int, _timeout_s: float) -> RobotState:
+        seq = after_seq + 1
+        self.journal.events.append(f"state {seq}")
+        return RobotState(seq=seq, stamp_s=seq / 60.0, q=(0.0,) * N_JOINTS, dq=(0.0,) * N_JOINTS, mode="ok")
+
+    def wait_frame(self, min_stamp_s: float, _timeout_s: float) -> Frame | None:
+        seq = round(min_stamp_s * 30.0)
+        return Frame(seq=seq, stamp_s=min_stamp_s, width=4, height=4, encoding="mono8", px_per_mm=100.0,
+                     image=np.zeros((4, 4), np.uint8))
+
+
+class Move(py_trees.behaviour.Behaviour):
+    """Commands a velocity for `ticks` ticks, then succeeds; notes whether automatic GC was on."""
+
+    def __init__(self, robot: RobotLink, journal: Journal, ticks: int) -> None:
+        super().__init__("move")
+        self.robot, self.journal, self.left = robot, journal, ticks
+
+    def update(self) -> py_trees.common.Status:
+        self.journal.gc_enabled_in_tick.append(gc.isenabled())
+        self.left -= 1
+        self.robot.command(np.full(N_JOINTS, 1e-4), reason="move")
+        self.feedback_message = f"{self.left} ticks left"  # changes every tick: a snapshot every tick
+        return py_trees.common.Status.SUCCESS if self.left <= 0 else py_trees.common.Status.RUNNING
+
+
+def _executive(journal: Journal, ticks: int) -> tuple[Executive, JournalPublisher]:
+    publisher = JournalPublisher(journal)
+    robot = RobotLink(publisher, N_JOINTS)  # type: ignore[arg-type]
+    root = Move(robot, journal, ticks)
+    snapshots = SnapshotStream(root, lambda data: journal.events.append(f"snapshot {data['tick']}"), "t", "test")
+
+    def on_frame(frame: Frame, _state: RobotState) -> None:
+        journal.events.append(f"frame {frame.seq}")
+
+    def on_tick(tick: int, _state: RobotState, command: RobotCommand | None, _entries: dict) -> None:
+        assert command is not None
+        journal.events.append(f"hook {tick}")
+
+    executive = Executive(root, FakeLink(journal), robot, on_frame, snapshots, dict, frame_rate_hz=30.0,  # type: ignore[arg-type]
+                          on_tick=on_tick)
+    return executive, publisher
+
+
+def test_each_tick_publishes_its_command_before_the_snapshot_and_the_hook() -> None:
+    journal = Journal()
+    executive, publisher = _executive(journal, ticks=4)
+    outcome = executive.run(max_duration_s=10.0)
+    assert outcome.success
+    assert journal.events[:9] == ["state 0", "frame 0", "command 0", "snapshot 1", "hook 1",
+                                  "state 1", "command 1", "snapshot 2", "hook 2"]
+    for tick in range(1, 5):
+        seq = tick - 1
+        assert journal.events.index(f"command {seq}") < journal.events.index(f"snapshot {tick}") \
+            < journal.events.index(f"hook {tick}")
+    assert [c.dq[0] for c in publisher.sent[:4]] == [1e-4] * 4
+
+
+def test_no_automatic_gc_inside_a_tick_and_gc_is_restored_after_the_run() -> None:
+    journal = Journal()
+    executive, _ = _executive(journal, ticks=3)
+    executive.run(max_duration_s=10.0)
+    assert journal.gc_enabled_in_tick == [False, False, False]
+    assert gc.isenabled()
+    assert gc.get_freeze_count() == 0

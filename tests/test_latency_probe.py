@@ -1,0 +1,110 @@
+"""LatencyProbe: a frame's first arrival counts (an idle device repeats its last frame), the interval ends
+when the command went out (not when the hook runs), and CNN ticks are told apart. Real payloads (ZBytes of
+our codec); the sample, link and context are small fakes of our own interfaces."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from rvc_bt.bench.latency import LatencyProbe
+from rvc_bt.transport.codec import Frame, RobotState, encode
+
+
+@dataclass
+class FakeSample:
+    payload: zenoh.ZBytes
+
+
+def _frame(seq: int) -> Frame:
+    return Frame(seq=seq, stamp_s=seq / 30.0, width=8, height=6, encoding="mono8", px_per_mm=136.33,
+                 image=np.zeros((6, 8), np.uint8))
+
+
+def _sample(seq: int | None) -> Any:
+    return FakeSample(zenoh.ZBytes(b"not a frame" if seq is None else encode(_frame(seq))))
+
+
+class FakeDetector:
+    def update(self, *_a: Any) -> str:
+        return "reading"
+
+
+def _probe(detector: Any = None) -> tuple[LatencyProbe, SimpleNamespace]:
+    probe = LatencyProbe()
+    context = SimpleNamespace(robot=SimpleNamespace(sent_perf_s=None), perception=SimpleNamespace(frame=None),
+                              puncture_detector=detector)
+    probe._context = context  # as attach() does, without a Zenoh session
+    if detector is not None:
+        from rvc_bt.bench.latency import _CountedDetector
+
+        probe._counter = _CountedDetector(detector)
+        context.puncture_detector = probe._counter
+    return probe, context
+
+
+STATE = RobotState(seq=0, stamp_s=0.0, q=(0.0,), dq=(0.0,), mode="ok")
+
+
+def test_the_interval_ends_when_the_command_was_sent_not_when_the_hook_runs() -> None:
+    probe, context = _probe()
+    probe._on_frame(_sample(3))
+    time.sleep(0.01)
+    context.perception.frame = _frame(3)
+    context.robot.sent_perf_s = time.perf_counter()
+    time.sleep(0.05)  # snapshot and other post-command work
+    probe.on_tick(1, STATE, None, {})
+    assert len(probe.plain_ms) == 1
+    assert 9.0 <= probe.plain_ms[0] < 40.0
+
+
+def test_a_repeated_frame_does_not_restart_the_clock() -> None:
+    probe, context = _probe()
+    probe._on_frame(_sample(5))
+    time.sleep(0.03)
+    probe._on_frame(_sample(5))  # the device republishes its last frame while the executive is busy
+    context.perception.frame = _frame(5)
+    context.robot.sent_perf_s = time.perf_counter()
+    probe.on_tick(1, STATE, None, {})
+    assert probe.plain_ms[0] >= 29.0
+
+
+def test_each_frame_counts_once_and_ticks_without_a_new_frame_count_nothing() -> None:
+    probe, context = _probe()
+    probe._on_frame(_sample(1))
+    context.perception.frame = _frame(1)
+    context.robot.sent_perf_s = time.perf_counter()
+    probe.on_tick(1, STATE, None, {})
+    probe.on_tick(2, STATE, None, {})  # same frame, next control step
+    assert len(probe.plain_ms) == 1
+
+
+def test_a_tick_that_ran_the_cnn_is_counted_apart() -> None:
+    probe, context = _probe(FakeDetector())
+    probe._on_frame(_sample(1))
+    context.perception.frame = _frame(1)
+    context.puncture_detector.update(None, (0.0, 0.0))
+    context.robot.sent_perf_s = time.perf_counter()
+    probe.on_tick(1, STATE, None, {})
+    assert (len(probe.plain_ms), len(probe.cnn_ms)) == (0, 1)
+
+
+def test_a_malformed_payload_is_skipped() -> None:
+    probe, context = _probe()
+    probe._on_frame(_sample(None))
+    context.perception.frame = _frame(1)
+    context.robot.sent_perf_s = time.perf_counter()
+    probe.on_tick(1, STATE, None, {})
+    assert probe.plain_ms == []
+
+
+def test_unparsed_arrivals_are_bounded_when_no_tick_runs() -> None:
+    probe, _ = _probe()
+    for seq in range(100):
+        probe._on_frame(_sample(seq))
+    assert len(probe._pending) <= 64
