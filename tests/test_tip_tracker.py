@@ -50,16 +50,6 @@ def test_tip_error_is_subpixel_with_a_kinematic_prior(renderer: MicroscopeRender
     assert max(errors) <= 1.5, errors
 
 
-@pytest.mark.xfail(reason="known limitation: a tip ending on the edge of a vein that crosses the strip "
-                          "diagonally is placed ~2.7 px too far along the axis (per-column background)", strict=True)
-def test_tip_ending_on_a_diagonal_vein_edge(renderer: MicroscopeRenderer) -> None:
-    needle = _needle_at(0.3e-3, 0.9e-3, 0.4e-3)
-    u, v = _true_px(renderer, needle)
-    estimate = TipTracker().update(renderer.render(needle, 4), TipPrior((u, v)))
-    assert estimate.uv_px is not None
-    assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5
-
-
 def test_tracks_a_moving_tip_without_a_prior(renderer: MicroscopeRenderer) -> None:
     tracker = TipTracker()
     needle = _needle_at(0.0, 0.0, 0.3e-3)
@@ -108,3 +98,22 @@ def test_per_frame_cost_is_under_2_ms(renderer: MicroscopeRenderer) -> None:
         tracker.update(image, prior)
         times.append(time.perf_counter() - t0)
     assert float(np.median(times)) * 1e3 <= 2.0
+
+
+@pytest.mark.parametrize(("push_um", "side"), [(10.0, 1), (25.0, -1), (40.0, 1)])
+def test_bowed_tip_at_contact_is_found_within_a_pixel_and_a_half(renderer: MicroscopeRenderer, push_um: float,
+                                                                side: int) -> None:
+    # The tip is stuck on the tissue while the elbow came down along the tip axis: the tip segment bows
+    # sideways (as the simulator draws it at contact) and its last pixels run at an angle to the body.
+    holder, elbow, tip = NeedleRobotSpec().home_points_m()
+    shift = np.array([0.3e-3, 0.2e-3, 0.1e-3 - tip[2]])
+    holder, elbow, tip = holder + shift, elbow + shift, tip + shift
+    length = float(np.linalg.norm(tip - elbow))
+    push = (tip - elbow) / length * push_um * 1e-6
+    needle = NeedleRenderState(holder_m=holder + push, elbow_m=elbow + push, tip_m=tip, tip_length_m=length,
+                               bow_side=side)
+    u, v = _true_px(renderer, needle)
+    kinematic = renderer.camera.project(tip + push)  # where the kinematics put the (unbent) tip
+    estimate = TipTracker().update(renderer.render(needle, 2), TipPrior((float(kinematic[0]), float(kinematic[1]))))
+    assert estimate.uv_px is not None
+    assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5

@@ -56,6 +56,9 @@ class TipTrackerSettings:
     level_fraction: float = 0.5  # crossing height, fraction of the ridge height
     tip_offset_px: float = 0.0  # added along the axis to the crossing (taper and blur bias)
     min_contrast_to_noise: float = 4.0
+    # And an absolute floor (grey levels): the needle stands 28–125 above the retina at working heights;
+    # bright choroid texture reaches ~7 (a needle-free frame must read "lost").
+    min_contrast: float = 12.0
     max_jump_px: float = 25.0  # an estimate farther than this from the prior is refused
     # Motion consistency with the kinematic prior: an estimate that jumps more than this away from the last
     # accepted one moved by the prior's motion is held back for a frame (the prediction is reported); a
@@ -171,16 +174,85 @@ class TipTracker:
         if found is None:
             return None
         crossing, contrast = found
-        crossing = _fit_edge(height, crossing)
-        if contrast < s.min_contrast_to_noise * noise:
+        if contrast < max(s.min_contrast_to_noise * noise, s.min_contrast):
             return None
+        straight_index = crossing
+        crossing = _fit_edge(height, crossing)
         along = float(self._s[0]) + crossing + s.tip_offset_px
-        tip = origin + along * axis + np.array([x0, y0])
+        tip = origin + along * axis
+        bowed = self._follow_bow(roi, origin, axis, height, straight_index, contrast)
+        if bowed is not None:
+            prior_roi = np.array([u0 - x0, v0 - y0])
+            gain = float(np.hypot(*(bowed[0] - tip)))
+            if gain > FOLLOW_MIN_GAIN_PX and np.hypot(*(bowed[0] - prior_roi)) < np.hypot(*(tip - prior_roi)):
+                tip, axis = bowed
+        tip = tip + np.array([x0, y0])
         if float(np.hypot(tip[0] - u0, tip[1] - v0)) > s.max_jump_px:
             return None
         confidence = float(1.0 - math.exp(-contrast / (s.min_contrast_to_noise * noise)))
         return TipEstimate((float(tip[0]), float(tip[1])), (float(axis[0]), float(axis[1])), confidence, state,
                            contrast)
+
+    def _follow_bow(self, roi: FloatImage, origin: Array, axis: Array, height: NDArray[np.float32],
+                    straight_index: float, level: float) -> tuple[Array, Array] | None:
+        """(tip, end direction) in ROI pixels, following the ridge past the straight strip's crossing.
+
+        A tip stuck on tissue while the elbow keeps coming makes the tip segment bow sideways, and its last
+        pixels run at an angle to the body: the straight strip loses the ridge early. One strip aligned with
+        the body, wider and reaching further ahead, is sampled; the ridge is traced column by column from a
+        few pixels before the crossing (moving at most `FOLLOW_MAX_SHIFT_PX` sideways per column); the
+        straight profile behind plus the traced heights give a profile on which the tip is fitted as on a
+        straight strip. None when the trace ends where the straight strip did (a straight needle).
+        """
+        s = self.settings
+        start = int(math.floor(straight_index)) - FOLLOW_BACK_PX
+        if start < 12:
+            return None
+        cols = self._s[start] + np.arange(0, FOLLOW_AHEAD_PX + 1, dtype=np.float32)
+        grid = sample_strip(roi, origin, axis, cols, _FOLLOW_T_PX)  # (T, S)
+        centre_row = int(np.argmin(np.abs(_FOLLOW_T_PX)))
+        edges = np.median(np.concatenate([grid[:3], grid[-3:]], axis=0), axis=0)
+        window = int(round(FOLLOW_MAX_SHIFT_PX / FOLLOW_T_STEP_PX))
+        columns: list[list[float]] = grid.T.tolist()  # plain floats: the trace is ~30 tiny scalar steps
+        edge_of: list[float] = edges.tolist()
+        n_rows = grid.shape[0]
+        half = s.level_fraction * level
+        row, slope = float(centre_row), 0.0
+        rows = np.empty(cols.shape[0])
+        traced = np.empty(cols.shape[0], np.float32)
+        for j, column in enumerate(columns):
+            guess = int(round(row + slope))
+            lo, hi = max(guess - window, 1), min(guess + window + 1, n_rows - 1)
+            if hi <= lo:
+                return None
+            k = max(range(lo, hi), key=column.__getitem__)
+            a, b, c = column[k - 1], column[k], column[k + 1]
+            den = a - 2.0 * b + c
+            sub = min(max(0.5 * (a - c) / den, -0.5), 0.5) if den < -1e-6 else 0.0
+            if b - edge_of[j] >= half:  # still on the needle: follow it
+                new_row = k + sub
+                slope = 0.5 * slope + 0.5 * (new_row - row) if j else 0.0
+                row = new_row
+            else:  # past the end: go on along the last direction
+                row += slope
+            rows[j] = row
+            r0 = min(max(int(math.floor(row)), 0), n_rows - 2)
+            f = row - r0
+            traced[j] = (1.0 - f) * column[r0] + f * column[r0 + 1] - edge_of[j]
+        profile = np.concatenate([height[:start], traced])
+        found = _half_crossing(profile, int(round(straight_index)) + 4, s.level_fraction)
+        if found is None or abs(found[0] - straight_index) <= FOLLOW_MIN_GAIN_PX:
+            return None  # the trace ends where the straight strip did: nothing to gain, skip the fit
+        index = _fit_edge(profile, found[0]) + s.tip_offset_px - start
+        if index <= 1.0 or index >= cols.shape[0] - 1:
+            return None
+        normal = np.array([-axis[1], axis[0]])
+        t_path = (rows - centre_row) * FOLLOW_T_STEP_PX
+        pts = origin[None, :] + cols[:, None].astype(np.float64) * axis[None, :] + t_path[:, None] * normal[None, :]
+        i = int(math.floor(index))
+        tip = pts[i] + (index - i) * (pts[i + 1] - pts[i])
+        end_dir = pts[i + 1] - pts[max(i - 4, 0)]
+        return tip, end_dir / max(float(np.hypot(*end_dir)), 1e-9)
 
     def _centre_line(self, strip: FloatImage) -> tuple[float, float] | None:
         """(offset across the needle at s = 0, slope ds/dt) of the ridge's centre line behind the prior."""
@@ -230,6 +302,14 @@ class TipTracker:
         end = pts[int(np.argmax(pts @ axis))]
         return TipPrior((float(end[0]), float(end[1])), (float(axis[0]), float(axis[1])))
 
+
+# Ridge following past a bow (see `_follow_bow`), ROI pixels.
+FOLLOW_BACK_PX = 8  # start this many samples before the straight crossing, on the needle body
+FOLLOW_AHEAD_PX = 30  # trace this far along the body axis
+FOLLOW_MAX_SHIFT_PX = 1.5  # the traced ridge moves at most this far sideways per column
+FOLLOW_MIN_GAIN_PX = 1.0  # a traced tip closer than this to the straight one keeps the straight one
+FOLLOW_T_STEP_PX = 0.5
+_FOLLOW_T_PX = np.arange(-14.0, 14.01, FOLLOW_T_STEP_PX, dtype=np.float32)
 
 _SIGMAS_PX = np.array([0.5, 0.7, 0.9, 1.2, 1.5, 1.9, 2.4, 3.0, 3.7, 4.5, 5.5, 7.0])
 _COARSE_SHIFTS_PX = np.arange(-4.0, 4.01, 0.5)
