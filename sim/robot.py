@@ -116,6 +116,7 @@ class SimRobot:
     def reset(self) -> None:
         """Back to home (q = 0), at rest, e-stop released, counters zeroed."""
         self.q: Array = self.model.neutral()
+        self._needle_cache: tuple[bytes, NeedlePoints] | None = None
         self.dq: Array = np.zeros(self.nq)
         self.estopped = False
         self.rejected_commands = 0
@@ -260,11 +261,17 @@ class SimRobot:
         self.q, self.dq = q_clipped, dq
 
     def needle(self) -> NeedlePoints:
-        """Nominal needle points at the current q (holder = shaft frame origin)."""
+        """Nominal needle points at the current q (holder = shaft frame origin); computed once per q."""
+        key = self.q.tobytes()
+        cached = self._needle_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
         kin = self.model.kinematics(self.q)
-        return NeedlePoints(
+        points = NeedlePoints(
             holder_m=kin.shaft_origin_m,
             elbow_m=kin.elbow_m,
             tip_m=kin.tip_m,
             rcm_error_m=float(np.linalg.norm(self.model.rcm_error(kin))),
         )
+        self._needle_cache = (key, points)
+        return points

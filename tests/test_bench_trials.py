@@ -1,4 +1,4 @@
-"""`bench_trials` on two seeds (parallel `rvc-bt run`s) and the latency probe on one cannulation."""
+"""`bench_trials` on two seeds (a pool of trial workers) and the latency probe on one cannulation."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import pytest
 from rvc_bt.bench.latency import bench_latency
 from rvc_bt.bench.trials import bench_trials, trials_table
 from rvc_bt.errors import UsageError
+from rvc_bt.recording.reader import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,6 +28,18 @@ def test_two_trial_bench_writes_every_trial_and_the_design_keys(tmp_path: Path) 
     table = trials_table(summary)
     assert "24/24" in table and "XY error" in table
     assert json.loads((tmp_path / "bench_trials.json").read_text())["trials"] == 2
+    for t in per_trial:  # recorded by default, one readable MCAP per trial
+        assert t["recording"] == str(tmp_path / f"trial_{t['seed']}.mcap")
+        assert read_recording(Path(t["recording"])).count("/rvc/robot/state") > 0
+
+
+def test_a_stuck_trial_is_a_failure_record_and_the_bench_goes_on(tmp_path: Path) -> None:
+    summary = bench_trials(2, 21, ROOT / "trees/navigate_only.yaml", None, tmp_path, workers=1, record=False,
+                           timeout_s=0.05, progress=False)
+    assert summary["successes"] == 0 and summary["failures"] == [21, 22]
+    for seed in (21, 22):  # each seed got its own (replaced) worker and its own failure file
+        trial = json.loads((tmp_path / f"trial_{seed}.json").read_text())
+        assert trial["status"] == "crashed" and "timed out after" in trial["reason"]
 
 
 def test_bench_rejects_a_missing_tree(tmp_path: Path) -> None:

@@ -1,21 +1,27 @@
-"""`bench_trials`: N randomized simulated eyes (seeds seed..seed+N-1), each a full `rvc-bt run` in its own
-process, parallel across cores, summarized with DESIGN.md's `bench trials` keys beside the paper's numbers.
+"""`bench_trials`: N randomized simulated eyes (seeds seed..seed+N-1), spread over a pool of worker processes
+(one per core, each keeping its simulator), summarized with DESIGN.md's `bench trials` keys beside the
+paper's numbers. Each trial's summary is what `rvc-bt run --json` writes for that seed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import queue
 import subprocess
 import sys
+import tempfile
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from rvc_bt.errors import UsageError
+from rvc_bt.bench.trial_worker import RESULT_PREFIX
+from rvc_bt.errors import DeviceError, UsageError
 from rvc_bt.stats import summarize
 
 # paper (Science Robotics 2025) and DESIGN.md targets, printed beside ours
@@ -25,40 +31,119 @@ TARGET = {"success": "≥ 99 %", "xy_error_um": "median ≤ 5, max ≤ 15", "con
           "puncture_overshoot_um": "median ≤ 10", "duration_s": "every ≤ 20"}
 
 
-def _run_one(seed: int, tree: Path, motion: str | None, out_dir: Path, record: bool,
-             timeout_s: float) -> dict[str, Any]:
-    """One trial as `rvc-bt run` in a fresh interpreter; its summary JSON (or a failure record)."""
-    out = out_dir / f"trial_{seed}.json"
-    argv = [sys.executable, "-m", "rvc_bt.cli", "--log-format", "json", "--log-level", "warning", "run",
-            str(tree), "--seed", str(seed), "--json", str(out)]
-    if motion:
-        argv += ["--motion", motion]
-    if record:
-        argv += ["--record", str(out_dir / f"trial_{seed}.mcap")]
+class _Worker:
+    """One `trial_worker` process (its own simulator child); `run(seed)` sends a seed and waits for its line."""
+
+    def __init__(self, tree: Path, motion: str | None, out_dir: Path, record: bool, max_duration_s: float) -> None:
+        argv = [sys.executable, "-m", "rvc_bt.bench.trial_worker", "--tree", str(tree), "--out", str(out_dir),
+                "--max-duration", str(max_duration_s)]
+        if motion:
+            argv += ["--motion", motion]
+        if not record:
+            argv.append("--no-record")
+        # kept open for the worker's life (its crash report); stop() closes it
+        self._stderr = tempfile.TemporaryFile(mode="w+", prefix="rvc-trial-worker-")  # noqa: SIM115
+        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr,
+                                     text=True, bufsize=1, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True, name="trial-worker-stdout").start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self._lines.put(line)
+        self._lines.put(None)  # EOF: the worker exited
+
+    def run(self, seed: int, timeout_s: float) -> dict[str, Any] | str:
+        """The seed's summary, or why there is none (the worker died or timed out; it is then stopped)."""
+        assert self.proc.stdin is not None
+        try:
+            self.proc.stdin.write(f"{seed}\n")
+            self.proc.stdin.flush()
+        except OSError as exc:
+            return f"worker not running ({exc}): {self.stderr_tail()}"
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                line = self._lines.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                tail = self.stderr_tail()
+                self.stop(kill=True)
+                return f"timed out after {timeout_s:.0f} s: {tail}"
+            if line is None:
+                tail = self.stderr_tail()
+                self.stop()
+                return f"worker exited with code {self.proc.returncode}: {tail}"
+            if line.startswith(RESULT_PREFIX):
+                return dict(json.loads(line[len(RESULT_PREFIX):]))
+
+    def stderr_tail(self, limit: int = 1500) -> str:
+        self._stderr.flush()
+        self._stderr.seek(0)
+        return self._stderr.read()[-limit:]
+
+    def stop(self, kill: bool = False) -> None:
+        """Close its stdin (it finishes its trial and exits; SIGTERM after 15 s), or terminate it now.
+
+        SIGTERM lets the worker's `finally` stop its simulator child; SIGKILL only if that hangs too.
+        """
+        with contextlib.suppress(OSError):
+            if self.proc.stdin is not None:
+                self.proc.stdin.close()
+        if kill:
+            self.proc.terminate()
+        try:
+            self.proc.wait(15.0)
+        except subprocess.TimeoutExpired:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._stderr.close()
+
+
+def _serve(seeds: queue.Queue[int], done: queue.Queue[dict[str, Any]], make: Callable[[], _Worker],
+           out_dir: Path, timeout_s: float) -> None:
+    """One pool slot: take seeds until none are left; a dead or stuck worker is replaced."""
+    worker: _Worker | None = None
     try:
-        proc = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s,
-                              env={**os.environ, "OMP_NUM_THREADS": "1"})
-        code, err = proc.returncode, proc.stderr
-    except subprocess.TimeoutExpired as exc:
-        tail = exc.stderr.decode(errors="replace") if isinstance(exc.stderr, bytes) else (exc.stderr or "")
-        code, err = -1, f"timed out after {timeout_s:.0f} s: {tail}"
-    if code in (0, 1) and out.is_file():
-        return json.loads(out.read_text())
-    failure = {"outcome": "failure", "seed": seed, "status": "crashed", "exit_code": code,
-               "reason": (err or "")[-1500:]}
-    out.write_text(json.dumps(failure, indent=2) + "\n")
-    return failure
+        while True:
+            try:
+                seed = seeds.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                if worker is None:
+                    worker = make()
+                result = worker.run(seed, timeout_s)
+            except Exception as exc:  # a pool slot never dies with a seed in hand: that seed is a failure
+                result = f"{type(exc).__name__}: {exc}"
+                if worker is not None:
+                    with contextlib.suppress(Exception):
+                        worker.stop(kill=True)
+            if isinstance(result, str):
+                worker = None  # stopped by run(); the next seed gets a fresh one
+                result = {"outcome": "failure", "seed": seed, "status": "crashed", "reason": result}
+            (out_dir / f"trial_{seed}.json").write_text(json.dumps(result, indent=2) + "\n")
+            done.put(result)
+    finally:
+        if worker is not None:
+            worker.stop()
 
 
 def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir: Path,
-                 workers: int | None = None, record: bool = False, timeout_s: float = 600.0,
-                 progress: bool = True) -> dict[str, Any]:
+                 workers: int | None = None, record: bool = True, timeout_s: float = 600.0,
+                 progress: bool = True, max_duration_s: float = 60.0) -> dict[str, Any]:
     """Run `trials` trials on seeds seed.. and summarize them (blocks).
 
     Args:
-        workers: parallel trials (default: the number of cores; each trial is two processes, the
-            executive and its simulator).
-        record: pass `--record out_dir/trial_SEED.mcap` to each run (once `rvc-bt run` has the flag).
+        workers: parallel worker processes (default: the number of cores). Each keeps one executive
+            session and one simulator child across its trials (`rvc_bt.bench.trial_worker`); in lockstep
+            the two alternate, so one worker keeps about one core busy.
+        record: record each trial to `out_dir/trial_SEED.mcap`.
+        timeout_s: wall-clock bound of one trial; a worker past it is stopped and replaced.
 
     Returns:
         DESIGN.md's `bench trials` keys, plus `per_trial` (each run's summary) and `failures` (seeds).
@@ -68,20 +153,37 @@ def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir
     if not tree.is_file():
         raise UsageError(f"bench trials: tree {str(tree)!r} not found")
     out_dir.mkdir(parents=True, exist_ok=True)
-    workers = max(1, workers or os.cpu_count() or 1)
+    workers = max(1, min(workers or os.cpu_count() or 1, trials))
     started = time.monotonic()
     results: list[dict[str, Any]] = []
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_run_one, s, tree, motion, out_dir, record, timeout_s)
-                   for s in range(seed, seed + trials)]
-        bar = tqdm(total=trials, desc="trials", unit="trial", disable=not progress, file=sys.stderr)
-        for future in as_completed(futures):
-            result = future.result()
-            results.append(result)
-            ok = sum(r.get("outcome") == "success" for r in results)
-            bar.set_postfix(success=f"{ok}/{len(results)}")
-            bar.update(1)
-        bar.close()
+    seeds: queue.Queue[int] = queue.Queue()
+    for s in range(seed, seed + trials):
+        seeds.put(s)
+    done: queue.Queue[dict[str, Any]] = queue.Queue()
+
+    def make() -> _Worker:
+        return _Worker(tree, motion, out_dir, record, max_duration_s)
+
+    slots = [threading.Thread(target=_serve, args=(seeds, done, make, out_dir, timeout_s), daemon=True,
+                              name=f"trials-slot-{i}") for i in range(workers)]
+    for slot in slots:
+        slot.start()
+    bar = tqdm(total=trials, desc="trials", unit="trial", disable=not progress, file=sys.stderr)
+    while len(results) < trials:
+        try:
+            result = done.get(timeout=1.0)
+        except queue.Empty:
+            if not any(slot.is_alive() for slot in slots) and done.empty():
+                raise DeviceError(f"bench trials: every worker slot stopped after {len(results)} of "
+                                  f"{trials} trials") from None
+            continue
+        results.append(result)
+        ok = sum(r.get("outcome") == "success" for r in results)
+        bar.set_postfix(success=f"{ok}/{len(results)}")
+        bar.update(1)
+    bar.close()
+    for slot in slots:
+        slot.join()
     results.sort(key=lambda r: r["seed"])
     wall_s = time.monotonic() - started
 

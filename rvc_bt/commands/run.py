@@ -11,6 +11,7 @@ from typing import Any
 
 from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.errors import UsageError
+from rvc_bt.evaluation.trial_summary import trial_summary
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments
 
 NAME = "run"
@@ -91,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {}
     try:
         result = run_trial(options)
-        summary = _summary(args, tree, result, recording)
+        summary = trial_summary(args.seed, args.tree, tree, result, recording)
     finally:
         if attachment is not None:
             attachment.close(summary or None)
@@ -104,32 +105,6 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary["outcome"] == "success" else 1
 
 
-def _summary(args: argparse.Namespace, tree: Any, result: Any, recording: Path | None) -> dict[str, Any]:
-    """DESIGN.md's `run` keys (plus status, reason, goal and wall time)."""
-    m = result.metrics
-    procedure_ok = procedure_succeeded(result.outcome.success, m, _inserts(tree))
-    summary = {
-        "outcome": "success" if procedure_ok else "failure",
-        "seed": args.seed,
-        "trial_id": result.trial_id,
-        "tree": str(args.tree),
-        "status": result.outcome.status,
-        "reason": result.outcome.reason + _truth_verdict(result.outcome.success, procedure_ok, m),
-        "goal_px": result.shared.get("goal_px"),
-        "xy_error_um": m.get("xy_error_um"),
-        "contact_overshoot_um": m.get("contact_overshoot_um"),
-        "puncture_overshoot_um": m.get("puncture_overshoot_um"),
-        "duration_s": result.outcome.duration_s,
-        "double_puncture": m.get("double_puncture"),
-        "false_puncture": m.get("puncture_detected_before_true_puncture"),
-        "tissue_damage": m.get("tissue_damage"),
-        "rcm_error_max_um": m.get("rcm_error_max_um"),
-        "recording": str(recording) if recording is not None else None,
-        "wall_s": result.outcome.wall_s,
-    }
-    return summary
-
-
 def _print(summary: dict[str, Any]) -> None:
     print(f"{summary['outcome'].upper()}: {summary['reason']}")
     print(f"  goal {summary['goal_px']}  XY error {_fmt(summary['xy_error_um'], 'µm')}  "
@@ -140,32 +115,3 @@ def _print(summary: dict[str, Any]) -> None:
           f"tissue damage {summary['tissue_damage']}")
     if summary["recording"]:
         print(f"  recording {summary['recording']}")
-
-
-def _truth_verdict(tree_succeeded: bool, procedure_ok: bool, metrics: dict[str, Any]) -> str:
-    """Why a tree that succeeded is still a failed procedure, from the simulator's truth ('' otherwise)."""
-    if not tree_succeeded or procedure_ok:
-        return ""
-    found = [text for key, text in (("double_puncture", "double puncture"), ("tissue_damage", "tissue damage"),
-                                    ("puncture_detected_before_true_puncture", "false puncture detection"))
-             if metrics.get(key)]
-    if not found and metrics.get("punctures", 0) < 1:
-        found = ["no puncture"]
-    return f"; but the simulator's truth shows {', '.join(found)}"
-
-
-def procedure_succeeded(tree_succeeded: bool, metrics: dict[str, Any], inserts: bool) -> bool:
-    """The tree succeeded and, where the simulator's truth is known, it shows a clean cannulation."""
-    if not tree_succeeded:
-        return False
-    if not metrics:  # real devices: the tree's own verdict is all there is
-        return True
-    if metrics.get("double_puncture") or metrics.get("tissue_damage"):
-        return False
-    if metrics.get("puncture_detected_before_true_puncture"):
-        return False  # the tree stopped inserting on a false detection
-    return not inserts or metrics.get("punctures", 0) >= 1
-
-
-def _inserts(tree: Any) -> bool:
-    return any(type(node).__name__ == "InsertUntilPuncture" for node in tree.nodes.values())
