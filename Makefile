@@ -35,8 +35,12 @@ test: lint typecheck
 # The web console's browser tests: Debian chromium + node, and playwright-core from npm (never a browser
 # download). Without them those tests skip and say why.
 browser-deps:
-	command -v chromium >/dev/null && command -v npm >/dev/null || \
-	  (apt-get update && apt-get install -y --no-install-recommends chromium nodejs npm graphviz)
+	@missing=""; \
+	  command -v chromium >/dev/null || missing="$$missing chromium"; \
+	  command -v dot >/dev/null || missing="$$missing graphviz"; \
+	  command -v npm >/dev/null || missing="$$missing nodejs npm"; \
+	  if [ -n "$$missing" ]; then echo "installing:$$missing"; \
+	    apt-get update && apt-get install -y --no-install-recommends $$missing; fi
 	npm ci --prefix tests/browser --no-audit --no-fund
 
 clean:
