@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test lint typecheck install clean browser-deps
+.PHONY: demo test lint typecheck install clean browser-deps bench-micro
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,12 @@ typecheck: $(STAMP)
 test: lint typecheck
 	$(BIN)/pytest $(PYTEST_ARGS); status=$$?; \
 	  if [ $$status -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$status
+
+# Per-call timings of the hot paths (codec, render, tissue step, tip tracker, NCC, CNN): the suite's
+# pytest-benchmark tests, which `make test` runs once each as plain checks. Compare medians within one run.
+bench-micro: $(STAMP)
+	$(BIN)/pytest -q --benchmark-enable --benchmark-only --benchmark-columns=min,median,mean,max,rounds \
+	  --benchmark-sort=name tests/
 
 # The web console's browser tests: Debian chromium + node, and playwright-core from npm (never a browser
 # download). Without them those tests skip and say why.

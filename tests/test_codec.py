@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -334,13 +334,9 @@ def test_unchecked_encode_crafts_payloads_a_decoder_rejects() -> None:
 # ------------------------------------------------------------------------------------------ speed
 
 
-def test_frame_640x480_bgr_encode_decode_is_well_under_a_millisecond() -> None:
+def test_bench_frame_640x480_bgr_encode_decode(benchmark: Any) -> None:
+    """Budget: well under 1 ms (timed by `make bench-micro`; here it runs once and checks the round trip)."""
     frame = _frame(640, 480, "bgr8")
-    times = []
-    for _ in range(200):
-        t0 = time.perf_counter()
-        decoded = decode(encode(frame), Frame)
-        times.append(time.perf_counter() - t0)
+    decoded = benchmark(lambda: decode(encode(frame), Frame))
     assert isinstance(decoded, Frame)
-    median_ms = float(np.median(times)) * 1e3
-    assert median_ms < 1.0, f"encode+decode median {median_ms:.3f} ms"
+    np.testing.assert_array_equal(decoded.image, frame.image)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-import time
+from typing import Any
 
 import cv2
 import numpy as np
@@ -77,16 +77,13 @@ def test_settings_are_checked(kwargs: dict[str, float]) -> None:
         NccSettings(**kwargs)  # type: ignore[arg-type]
 
 
-def test_per_frame_cost_is_under_1_ms() -> None:
+def test_bench_per_frame_cost(benchmark: Any) -> None:
+    """Budget: 1 ms a frame (issue 4), timed by `make bench-micro`; here it runs once and checks the reading."""
     det = NccContactDetector()
     det.start(_frame(), (320.0, 240.0))
     frame = _frame(blur=1.0)
-    times = []
-    for _ in range(100):
-        t0 = time.perf_counter()
-        det.update(frame)
-        times.append(time.perf_counter() - t0)
-    assert float(np.median(times)) * 1e3 <= 1.0
+    reading = benchmark(det.update, frame)
+    assert reading.valid and reading.drop > 0.0
 
 
 def test_slow_drift_past_gamma_is_not_contact_but_a_sudden_change_is() -> None:

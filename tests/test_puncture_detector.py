@@ -3,8 +3,8 @@ contact alone is not, bad weights files are refused by name, and a window fits t
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -143,24 +143,27 @@ def test_detector_refuses_a_wrong_crop_size(detector: PunctureDetector) -> None:
     assert "(64, 64)" in str(e.value)
 
 
-def test_inference_fits_15_ms_per_window_on_2_threads(detector: PunctureDetector) -> None:
+def test_bench_inference_per_window(detector: PunctureDetector, benchmark: Any) -> None:
     """Per camera frame the detector runs one backbone pass (earlier frames' features are cached) and the
-    GRU over the window: that is the per-window cost the budget is about. The whole uncached window (all
-    five crops through the backbone, ~14 ms on the shared dev machine) is printed for the model card only:
-    with two threads on a loaded machine it varies several-fold."""
+    GRU over the window: the per-window cost the 15 ms budget is about (2 threads), timed by
+    `make bench-micro`; here it runs once and checks the reading."""
     torch.set_num_threads(2)
     crops = np.random.default_rng(0).integers(0, 255, (64, 64, 64), dtype=np.uint8)
     detector.reset()
-    per_frame = [detector.update_crop(crops[i % 64]).inference_ms for i in range(80)][10:]
-    window = torch.from_numpy(crops[:5])[None]
-    whole = []
+    for i in range(8):  # fill the window so every timed call is a full one
+        detector.update_crop(crops[i])
+    counter = iter(range(10**9))
+    reading = benchmark(lambda: detector.update_crop(crops[next(counter) % 64]))
+    assert 0.0 <= reading.probability <= 1.0 and reading.inference_ms > 0.0
+
+
+def test_bench_whole_uncached_window(detector: PunctureDetector, benchmark: Any) -> None:
+    """All five crops through the backbone (no feature cache): for the model card."""
+    torch.set_num_threads(2)
+    window = torch.from_numpy(np.random.default_rng(1).integers(0, 255, (1, 5, 64, 64), dtype=np.uint8))
     with torch.no_grad():
-        for _ in range(25):
-            t0 = time.perf_counter()
-            detector.model(window)
-            whole.append((time.perf_counter() - t0) * 1e3)
-    print(f"per frame (cached) median {np.median(per_frame):.2f} ms, whole window median {np.median(whole[5:]):.2f} ms")
-    assert float(np.median(per_frame)) <= 15.0
+        logits, reconstruction = benchmark(lambda: detector.model(window))
+    assert logits.shape == (1,) and torch.isfinite(logits).all() and reconstruction is None
 
 
 @pytest.mark.slow

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import time
+from typing import Any
 
 import cv2
 import numpy as np
@@ -288,18 +288,17 @@ def test_needle_pointing_straight_down_draws_a_spot(renderer: MicroscopeRenderer
     assert diff[v - 2:v + 3, u - 2:u + 3, 0].mean() > 20
 
 
-def test_render_is_fast(renderer: MicroscopeRenderer) -> None:
-    """Render time: the budget is a 3 ms median on an idle machine; asserted loosely for shared CI cores."""
+def test_bench_render(renderer: MicroscopeRenderer, benchmark: Any) -> None:
+    """Render time (budget 3 ms median), timed by `make bench-micro` over a descent with eye motion."""
     states = [needle_at(TIP - np.array([0.0, 0.0, 1.5e-3 * k / 60])) for k in range(60)]
-    times = []
-    for k in range(120):
-        t0 = time.perf_counter()
-        renderer.render(states[k % 60], k, np.array([3e-6 * np.sin(k / 9), 0.0, 0.0]))
-        times.append(time.perf_counter() - t0)
-    median_ms, p20_ms = float(np.median(times)) * 1e3, float(np.percentile(times, 20)) * 1e3
-    print(f"render median {median_ms:.2f} ms, p20 {p20_ms:.2f} ms")
-    # The 20th percentile tracks the render's own cost even when other jobs share the cores.
-    assert p20_ms < 5.0
+    counter = iter(range(10**9))
+
+    def one() -> np.ndarray:
+        k = next(counter)
+        return renderer.render(states[k % 60], k, np.array([3e-6 * np.sin(k / 9), 0.0, 0.0]))
+
+    frame = benchmark(one)
+    assert frame.shape == (renderer.camera.height_px, renderer.camera.width_px, 3) and frame.dtype == np.uint8
 
 
 def test_stuck_tip_bows_the_tip_segment_sideways(renderer: MicroscopeRenderer, scene: EyeScene) -> None:

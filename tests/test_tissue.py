@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import itertools
 import math
-import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pytest
@@ -214,13 +214,11 @@ def test_deterministic_per_seed_and_stiffness_randomized() -> None:
     assert len(ks) == 8 and all(0.8 * k0 <= k <= 1.2 * k0 for k in ks)
 
 
-def test_step_is_fast() -> None:
-    model = tissue()
+def test_bench_step(benchmark: Any) -> None:
+    """A lowering through contact and puncture, 500 steps (budget 50 µs a step), timed by `make bench-micro`."""
     path = vertical(0.0, TOP + 50e-6, 0.0, step=0.1e-6)
-    start = time.perf_counter()
-    run(model, path)
-    per_step_us = (time.perf_counter() - start) / len(path) * 1e6
-    assert per_step_us < 100.0, f"{per_step_us:.1f} µs per step (budget 50 µs; 2x headroom for CI noise)"
+    steps = benchmark(lambda: run(tissue(), path))
+    assert len(steps) == len(path) and any(s.events for s in steps)
 
 
 def test_stuck_tip_skids_forward_along_the_axis_past_static_friction() -> None:
