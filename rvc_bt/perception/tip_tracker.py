@@ -5,6 +5,12 @@ through the calibration, else the last estimate — and falls back to a whole-fr
 Within the window it straightens a strip along the needle axis, fits the ridge's centre line across the
 needle, and finds where the ridge falls to half its height along it: that crossing (plus a fixed,
 measured offset for the taper) is the tip. "Not visible" is a state with a confidence, never an exception.
+
+With a kinematic prior, the reported tip is filtered: the offset between the measured tip and the prior
+(calibration error, deflection) changes slowly, so it is tracked with a scalar Kalman filter whose
+measurement variance grows with defocus (the ridge's width across the needle) and falls with contrast
+over noise. In focus a frame's measurement wins outright; high above the retina (blur σ 3–5 px, where a
+single frame scatters by 1–3 px and now and then by 20 px) the frames are averaged.
 """
 
 from __future__ import annotations
@@ -66,16 +72,23 @@ class TipTrackerSettings:
     # persists, a one-frame lock on the shadow or a vein edge does not. 0 disables it.
     max_inconsistency_px: float = 3.0
     confirm_px: float = 1.5
+    # Offset filter (see the module docstring): the prior's own error at the first frame, how far the
+    # true offset may drift per frame, and the gate in standard deviations of the innovation.
+    prior_sd_px: float = 3.0
+    drift_sd_px: float = 0.5
+    gate_sigmas: float = 3.0
 
 
 class TipTracker:
-    """Stateful tracker of one needle tip; `update` per frame (blocks ~0.3 ms, pure CPU)."""
+    """Stateful tracker of one needle tip; `update` per frame (blocks ~1 ms, pure CPU)."""
 
     def __init__(self, settings: TipTrackerSettings | None = None) -> None:
         self.settings = settings or TipTrackerSettings()
         self.last: TipEstimate | None = None
-        self._anchor: tuple[Array, Array] | None = None  # last accepted estimate and the prior it came with
-        self._held: tuple[Array, Array] | None = None  # a jump waiting for confirmation
+        self._offset: Array | None = None  # filtered (estimate - kinematic prior), px
+        self._offset_var = 0.0  # its variance, px²
+        self._held: Array | None = None  # the offset of a jump waiting for confirmation
+        self._measured_var = 1.0  # variance of the last `_refine` measurement, px²
         self.held_frames = 0  # how many estimates were held back (for evaluation and logs)
         s = self.settings
         self._s = np.arange(-s.back_px, s.ahead_px + 1, dtype=np.float32)
@@ -84,7 +97,7 @@ class TipTracker:
     def reset(self) -> None:
         """Forget the track (the next update searches from its prior or the whole frame)."""
         self.last = None
-        self._anchor = None
+        self._offset = None
         self._held = None
 
     def update(self, image_bgr: NDArray[np.uint8], prior: TipPrior | None = None) -> TipEstimate:
@@ -108,27 +121,49 @@ class TipTracker:
         return estimate
 
     def _consistent(self, estimate: TipEstimate, prior_uv: Array) -> TipEstimate:
-        """Hold back a one-frame jump against the kinematic motion (see `max_inconsistency_px`)."""
+        """Filter the offset from the kinematic prior; hold back a jump the filter does not expect.
+
+        The gate is `gate_sigmas` standard deviations of the innovation, at least `max_inconsistency_px`;
+        a jump past it is reported as the prediction for a frame, and accepted (the filter restarts on it)
+        when the next frame confirms it within `confirm_px`: real motion (a pop, a skid) persists, a
+        one-frame lock on the shadow or a vein edge does not. `max_inconsistency_px` 0 disables it all.
+        """
         s = self.settings
         assert estimate.uv_px is not None
-        seen = np.asarray(estimate.uv_px, dtype=np.float64)
-        if s.max_inconsistency_px <= 0 or self._anchor is None:
-            self._anchor, self._held = (seen, prior_uv), None
+        if s.max_inconsistency_px <= 0:
             return estimate
-        anchor_seen, anchor_prior = self._anchor
-        predicted = anchor_seen + (prior_uv - anchor_prior)
-        if float(np.hypot(*(seen - predicted))) <= s.max_inconsistency_px:
-            self._anchor, self._held = (seen, prior_uv), None
+        offset = np.asarray(estimate.uv_px, dtype=np.float64) - prior_uv
+        measured_var = self._measured_var
+        drift_var = s.drift_sd_px ** 2
+        if not np.all(np.isfinite(offset)):
+            self._offset, self._held = None, None
             return estimate
-        if self._held is not None:
-            held_seen, held_prior = self._held
-            if float(np.hypot(*(seen - (held_seen + (prior_uv - held_prior))))) <= s.confirm_px:
-                self._anchor, self._held = (seen, prior_uv), None  # the jump persisted: real motion
+        if self._offset is None:
+            if estimate.state == "acquired":  # the prior missed the needle: start on what was found
+                self._offset, self._offset_var, self._held = offset, measured_var, None
                 return estimate
-        self._held = (seen, prior_uv)
-        self.held_frames += 1
-        return TipEstimate((float(predicted[0]), float(predicted[1])), estimate.axis_uv,
-                           estimate.confidence * 0.5, estimate.state, estimate.contrast)
+            # Start from the prior, as uncertain as a calibration may be.
+            self._offset, self._offset_var = np.zeros(2), max(s.prior_sd_px ** 2 - drift_var, 0.0)
+        predicted_var = self._offset_var + drift_var
+        innovation = offset - self._offset
+        gate = max(s.max_inconsistency_px, s.gate_sigmas * math.sqrt(predicted_var + measured_var))
+        if float(np.hypot(*innovation)) > gate:
+            if self._held is not None and float(np.hypot(*(offset - self._held))) <= s.confirm_px:
+                self._offset, self._offset_var, self._held = offset, measured_var, None  # real motion
+                return estimate
+            self._held = offset
+            self._offset_var = predicted_var
+            self.held_frames += 1
+            predicted = prior_uv + self._offset
+            return TipEstimate((float(predicted[0]), float(predicted[1])), estimate.axis_uv,
+                               estimate.confidence * 0.5, estimate.state, estimate.contrast)
+        self._held = None
+        gain = predicted_var / (predicted_var + measured_var)
+        self._offset = self._offset + gain * innovation
+        self._offset_var = (1.0 - gain) * predicted_var
+        fused = prior_uv + self._offset
+        return TipEstimate((float(fused[0]), float(fused[1])), estimate.axis_uv, estimate.confidence,
+                           estimate.state, estimate.contrast)
 
     # --- helpers ----------------------------------------------------------------------------------------
 
@@ -177,7 +212,9 @@ class TipTracker:
         if contrast < max(s.min_contrast_to_noise * noise, s.min_contrast):
             return None
         straight_index = crossing
-        crossing = _fit_edge(height, crossing)
+        width = _ridge_width(roi, origin, axis)
+        crossing, edge_sigma = _fit_edge(height, crossing, defocused=width > DEFOCUSED_WIDTH_PX)
+        self._measured_var = _measurement_sd(edge_sigma, contrast, noise, width) ** 2
         along = float(self._s[0]) + crossing + s.tip_offset_px
         tip = origin + along * axis
         bowed = self._follow_bow(roi, origin, axis, height, straight_index, contrast)
@@ -243,7 +280,7 @@ class TipTracker:
         found = _half_crossing(profile, int(round(straight_index)) + 4, s.level_fraction)
         if found is None or abs(found[0] - straight_index) <= FOLLOW_MIN_GAIN_PX:
             return None  # the trace ends where the straight strip did: nothing to gain, skip the fit
-        index = _fit_edge(profile, found[0]) + s.tip_offset_px - start
+        index = _fit_edge(profile, found[0])[0] + s.tip_offset_px - start
         if index <= 1.0 or index >= cols.shape[0] - 1:
             return None
         normal = np.array([-axis[1], axis[0]])
@@ -313,30 +350,72 @@ _FOLLOW_T_PX = np.arange(-14.0, 14.01, FOLLOW_T_STEP_PX, dtype=np.float32)
 
 _SIGMAS_PX = np.array([0.5, 0.7, 0.9, 1.2, 1.5, 1.9, 2.4, 3.0, 3.7, 4.5, 5.5, 7.0])
 _COARSE_SHIFTS_PX = np.arange(-4.0, 4.01, 0.5)
+# Defocused (ridge wider than DEFOCUSED_WIDTH_PX), the faint taper makes the half crossing fall well short
+# of the tip (up to ~20 px at σ ≈ 5 px): the fit then looks further ahead.
+DEFOCUSED_WIDTH_PX = 8.0
+_DEFOCUSED_SHIFTS_PX = np.arange(-4.0, 12.01, 0.5)
+_AHEAD_PX, _DEFOCUSED_AHEAD_PX = 13, 22
 _FINE_SHIFTS_PX = np.arange(-0.5, 0.51, 0.125)
 
 
-def _fit_edge(height: NDArray[np.float32], crossing: float) -> float:
-    """Refine the tip index by fitting a blurred end of a tapering ridge around a first crossing.
+# Measurement noise of one frame's tip (see `_measurement_sd`), px: a floor, the along-edge fit's share
+# (its σ times noise over contrast, scaled at the typical in-focus contrast-to-noise of 30), and the
+# defocus share, growing with the square of the ridge's equivalent width above `FOCUSED_WIDTH_PX` (5–7 px
+# at working heights, 9–12 px at 0.9–1.5 mm, where single frames scatter by 1–3 px and more).
+MEASURED_SD_FLOOR_PX = 0.2
+EDGE_SD_PER_SIGMA = 0.25
+TYPICAL_CONTRAST_TO_NOISE = 30.0
+FALLBACK_EDGE_SIGMA_PX = 5.0  # when the edge fit fell back to the crossing
+FOCUSED_WIDTH_PX = 7.0
+DEFOCUS_SD_PER_WIDTH2 = 0.5
+_WIDTH_S_PX = np.arange(-44.0, -5.0, 2.0, dtype=np.float32)  # the body, well behind the prior
+_WIDTH_T_PX = np.arange(-16.0, 17.0, dtype=np.float32)  # wide enough for σ ≈ 5 px
+
+
+def _measurement_sd(edge_sigma_px: float, contrast: float, noise: float, width_px: float) -> float:
+    """Standard deviation (px) of one frame's tip: worse with a soft edge, low contrast and defocus."""
+    sigma = edge_sigma_px if edge_sigma_px > 0 else FALLBACK_EDGE_SIGMA_PX
+    edge_sd = EDGE_SD_PER_SIGMA * sigma * TYPICAL_CONTRAST_TO_NOISE * noise / max(contrast, 1e-6)
+    return max(MEASURED_SD_FLOOR_PX, edge_sd) + DEFOCUS_SD_PER_WIDTH2 * max(width_px - FOCUSED_WIDTH_PX, 0.0) ** 2
+
+
+def _ridge_width(roi: FloatImage, origin: Array, axis: Array) -> float:
+    """Equivalent width (area over peak, px) of the needle body's profile across it: a defocus measure.
+
+    A Gaussian-blurred bar of half width r has 2r / erf(r / (√2 σ)): ≈ 2r in focus, ≈ 2.5 σ when σ ≫ r.
+    """
+    profile = sample_strip(roi, origin, axis, _WIDTH_S_PX, _WIDTH_T_PX).mean(axis=1)
+    height = profile - float(np.median(np.concatenate([profile[:4], profile[-4:]])))
+    centre = int(np.argmax(height[6:-6])) + 6
+    peak = float(height[centre - 1:centre + 2].mean())
+    if peak <= 1e-3:
+        return float(_WIDTH_T_PX.shape[0])
+    return float(np.clip(height[4:-4], 0.0, None).sum() / peak)
+
+
+def _fit_edge(height: NDArray[np.float32], crossing: float, defocused: bool = False) -> tuple[float, float]:
+    """Refine the tip index by fitting a blurred end of a tapering ridge around a first crossing; and σ.
 
     Model: h(s) = c + (a + b·(s − s0))·Φ((s0 − s)/σ), least squares for (a, b, c) on a grid of (s0, σ) —
     coarse, then fine around the best — and a parabola through the best s0 and its neighbours. Falls back
-    to the crossing when the fit is degenerate (no positive ridge).
+    to the crossing (σ = −1) when the fit is degenerate (no positive ridge behind the end). Defocused, the
+    tip's own step a is near zero (a thin tip blurred wide) and the coarse grid reaches further ahead.
     """
     n = height.shape[0]
-    lo, hi = max(int(crossing) - 20, 0), min(int(crossing) + 13, n)
+    coarse = _DEFOCUSED_SHIFTS_PX if defocused else _COARSE_SHIFTS_PX
+    lo, hi = max(int(crossing) - 20, 0), min(int(crossing) + (_DEFOCUSED_AHEAD_PX if defocused else _AHEAD_PX), n)
     if hi - lo < 12:
-        return crossing
+        return crossing, -1.0
     s = np.arange(lo, hi, dtype=np.float64)
     y = height[lo:hi].astype(np.float64)
-    resid, amp = _edge_residuals(s, y, crossing + _COARSE_SHIFTS_PX, _SIGMAS_PX)
+    resid, coef = _edge_residuals(s, y, crossing + coarse, _SIGMAS_PX)
     k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
-    if amp[k, j] <= 0:
-        return crossing
-    centre = crossing + float(_COARSE_SHIFTS_PX[k])
+    if coef[k, j, 0] + coef[k, j, 1] * (s[0] - crossing - coarse[k]) <= 0:  # the ridge at the window's back
+        return crossing, -1.0
+    centre = crossing + float(coarse[k])
     sigmas = _SIGMAS_PX[max(j - 1, 0):j + 2]
     shifts = centre + _FINE_SHIFTS_PX
-    resid, amp = _edge_residuals(s, y, shifts, sigmas)
+    resid, _ = _edge_residuals(s, y, shifts, sigmas)
     k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
     best = float(shifts[k])
     if 0 < k < len(shifts) - 1:
@@ -345,11 +424,11 @@ def _fit_edge(height: NDArray[np.float32], crossing: float) -> float:
         if denom > 0:
             step_px = float(_FINE_SHIFTS_PX[1] - _FINE_SHIFTS_PX[0])
             best += float(np.clip(0.5 * (left - right) / denom, -0.5, 0.5)) * step_px
-    return best
+    return best, float(sigmas[j])
 
 
 def _edge_residuals(s: Array, y: Array, s0: Array, sigmas: Array) -> tuple[Array, Array]:
-    """Residual sum of squares and ridge amplitude a of the edge model for every (s0, σ) pair."""
+    """Residual sum of squares and the coefficients (a, b, c) of the edge model for every (s0, σ) pair."""
     z = (s0[:, None, None] - s[None, None, :]) / sigmas[None, :, None]  # (K, S, N)
     phi = 0.5 * (1.0 + _erf(z * (1.0 / math.sqrt(2.0))))
     ramp = (s[None, None, :] - s0[:, None, None]) * phi
@@ -364,7 +443,7 @@ def _edge_residuals(s: Array, y: Array, s0: Array, sigmas: Array) -> tuple[Array
     rhs = np.stack([phi @ y, ramp @ y, np.full(g00.shape, y.sum())], axis=-1)
     coef = np.linalg.solve(gram, rhs[..., None])[..., 0]
     resid = float(y @ y) - np.sum(coef * rhs, axis=-1)
-    return resid, coef[..., 0]
+    return resid, coef
 
 
 def _erf(x: NDArray[np.float64]) -> NDArray[np.float64]:
