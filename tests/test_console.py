@@ -193,7 +193,13 @@ def test_estop_abort_and_reset_reach_the_bus(attached) -> None:
     console, peer, keys = attached
     got: list[EStop] = []
     with TypedSubscriber(peer, keys.estop, EStop, got.append):
-        assert wait_until(lambda: console.bridge._estops.has_subscribers(), 10.0)
+        # The console subscribes to the e-stop key itself, so `has_subscribers` is true before the peer's
+        # subscriber has reached it: wait until a probe on the console's session arrives at the peer.
+        with TypedPublisher(console.bridge.session, keys.estop) as probe:
+            assert wait_until(lambda: (probe.put(EStop(engaged=False, source="probe", stamp_s=0.0)),
+                                       any(e.source == "probe" for e in got))[1], 10.0, period_s=0.05)
+        time.sleep(0.1)  # let any probe still in flight land before the sequence starts
+        got.clear()
         assert _post(console.url + "api/estop", {"engaged": True})[0] == 200
         assert _post(console.url + "api/abort", {})[0] == 200
         assert _post(console.url + "api/estop", {"engaged": False})[0] == 200
