@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rvc_bt.perception.tip_tracker import TipPrior, TipTracker
+from rvc_bt.perception.tip_tracker import TipEstimate, TipPrior, TipTracker
 from sim.render import MicroscopeRenderer, NeedleRenderState
 from sim.robot_description import NeedleRobotSpec
 from sim.scene import make_scene
@@ -133,3 +133,29 @@ def test_defocused_descent_from_home_is_tracked_within_a_pixel_or_two(renderer: 
         errors.append(math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v))
     assert float(np.median(errors)) <= 1.5, errors
     assert max(errors) <= 2.5, errors
+
+
+def _fed(tracker: TipTracker, seen: tuple[float, float], prior: tuple[float, float]) -> tuple[float, float]:
+    """Push one measured tip through the tracker's offset filter (axis +u: the tip points right)."""
+    estimate = TipEstimate(seen, (1.0, 0.0), 0.9, "tracking", 60.0)
+    out = tracker._consistent(estimate, np.array(prior))
+    assert out.uv_px is not None
+    return out.uv_px
+
+
+def test_a_jump_back_along_the_needle_needs_many_frames_a_jump_forward_two() -> None:
+    # A lock on the bend of a bowed tip segment jumps BACK along the needle and stays there; the CNN's crop
+    # then sits on the bend (a false puncture in closed loop). A pop or a skid jumps FORWARD.
+    tracker = TipTracker()
+    for k in range(10):
+        _fed(tracker, (300.0 + k, 200.0), (300.0 + k, 200.0))
+    back = [_fed(tracker, (290.0 + k, 200.0), (310.0 + k, 200.0)) for k in range(6)]
+    assert all(abs(u - (310.0 + k)) < 1.0 for k, (u, _) in enumerate(back))  # held on the prediction
+    late = [_fed(tracker, (296.0 + k, 200.0), (316.0 + k, 200.0)) for k in range(3)]
+    assert abs(late[-1][0] - 298.0) < 0.5  # persisting long enough, it is believed (a real stuck tip)
+    tracker = TipTracker()
+    for k in range(10):
+        _fed(tracker, (300.0 + k, 200.0), (300.0 + k, 200.0))
+    first = _fed(tracker, (318.0, 200.0), (310.0, 200.0))
+    second = _fed(tracker, (319.0, 200.0), (311.0, 200.0))
+    assert abs(first[0] - 310.0) < 1.0 and abs(second[0] - 319.0) < 0.5  # forward: confirmed by frame two

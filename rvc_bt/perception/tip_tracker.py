@@ -77,6 +77,10 @@ class TipTrackerSettings:
     prior_sd_px: float = 3.0
     drift_sd_px: float = 0.5
     gate_sigmas: float = 3.0
+    # A jump BACK along the needle (toward the holder) is almost always a lock on the bend of a bowed tip
+    # segment or the shaft: a real tip only sticks (gradually) or pops and skids forward. Such a jump needs
+    # this many consecutive agreeing frames before it is believed.
+    backward_confirm_frames: int = 8
 
 
 class TipTracker:
@@ -88,6 +92,7 @@ class TipTracker:
         self._offset: Array | None = None  # filtered (estimate - kinematic prior), px
         self._offset_var = 0.0  # its variance, px²
         self._held: Array | None = None  # the offset of a jump waiting for confirmation
+        self._held_count = 0  # consecutive frames that agreed with `_held`
         self._measured_var = 1.0  # variance of the last `_refine` measurement, px²
         self.held_frames = 0  # how many estimates were held back (for evaluation and logs)
         s = self.settings
@@ -99,6 +104,7 @@ class TipTracker:
         self.last = None
         self._offset = None
         self._held = None
+        self._held_count = 0
 
     def update(self, image_bgr: NDArray[np.uint8], prior: TipPrior | None = None) -> TipEstimate:
         """Localize the tip in one frame; the prior (kinematics through calibration) wins over the track."""
@@ -148,8 +154,12 @@ class TipTracker:
         innovation = offset - self._offset
         gate = max(s.max_inconsistency_px, s.gate_sigmas * math.sqrt(predicted_var + measured_var))
         if float(np.hypot(*innovation)) > gate:
-            if self._held is not None and float(np.hypot(*(offset - self._held))) <= s.confirm_px:
+            agrees = self._held is not None and float(np.hypot(*(offset - self._held))) <= s.confirm_px
+            self._held_count = self._held_count + 1 if agrees else 1
+            needed = s.backward_confirm_frames if _backward(innovation, estimate.axis_uv) else 2
+            if self._held_count >= needed:
                 self._offset, self._offset_var, self._held = offset, measured_var, None  # real motion
+                self._held_count = 0
                 return estimate
             self._held = offset
             self._offset_var = predicted_var
@@ -157,7 +167,7 @@ class TipTracker:
             predicted = prior_uv + self._offset
             return TipEstimate((float(predicted[0]), float(predicted[1])), estimate.axis_uv,
                                estimate.confidence * 0.5, estimate.state, estimate.contrast)
-        self._held = None
+        self._held, self._held_count = None, 0
         gain = predicted_var / (predicted_var + measured_var)
         self._offset = self._offset + gain * innovation
         self._offset_var = (1.0 - gain) * predicted_var
@@ -370,6 +380,14 @@ FOCUSED_WIDTH_PX = 7.0
 DEFOCUS_SD_PER_WIDTH2 = 0.5
 _WIDTH_S_PX = np.arange(-44.0, -5.0, 2.0, dtype=np.float32)  # the body, well behind the prior
 _WIDTH_T_PX = np.arange(-16.0, 17.0, dtype=np.float32)  # wide enough for σ ≈ 5 px
+
+
+def _backward(innovation: Array, axis_uv: tuple[float, float] | None) -> bool:
+    """Whether a jump points mostly back along the needle (against the tip-ward image axis)."""
+    if axis_uv is None:
+        return False
+    along = float(innovation[0] * axis_uv[0] + innovation[1] * axis_uv[1])
+    return along < -0.5 * float(np.hypot(*innovation))
 
 
 def _measurement_sd(edge_sigma_px: float, contrast: float, noise: float, width_px: float) -> float:
