@@ -119,9 +119,25 @@ def _radius_profile(rng: np.random.Generator, count: int, r0_m: float, taper_per
     return np.clip(r, MIN_RADIUS_M, MAX_RADIUS_M)
 
 
-def _wall(rng: np.random.Generator) -> tuple[float, float]:
-    """Per-vein puncture force (log-uniform 1.5–12 mN, so subtle and strong walls occur) and wall thickness."""
-    force = float(math.exp(rng.uniform(math.log(1.5e-3), math.log(12e-3))))
+# Wall strength: log-uniform between a floor and a ceiling that grows with the vein's size. The floor sits above
+# what the contact detector's overshoot stores (max 13.5 µm × ~171 N/m ≈ 2.3 mN over 200 lowerings), so a wall
+# does not give while lowering; the ceiling scales with the radius (the wall thickens with the vein), so the
+# push stored at puncture (F / ~171 N/m, 70 µm at 12 mN) stays well inside the lumen of thin veins too.
+PUNCTURE_FORCE_MIN_N = 2.5e-3
+PUNCTURE_FORCE_MAX_N = 12e-3  # for a vein of radius >= PUNCTURE_FULL_RADIUS_M
+PUNCTURE_FULL_RADIUS_M = 55e-6
+
+
+def puncture_force_ceiling_n(radius_m: float) -> float:
+    """The strongest wall a vein of this (median) radius may have: 12 mN × r / 55 µm, capped at 12 mN."""
+    return PUNCTURE_FORCE_MAX_N * min(1.0, radius_m / PUNCTURE_FULL_RADIUS_M)
+
+
+def _wall(rng: np.random.Generator, radius_m: NDArray[np.float64]) -> tuple[float, float]:
+    """Per-vein puncture force (log-uniform 2.5 mN .. ceiling(r), subtle and strong walls) and wall thickness."""
+    hi = max(puncture_force_ceiling_n(float(np.median(radius_m))), PUNCTURE_FORCE_MIN_N * 1.5)
+    u = float(rng.uniform(0.0, 1.0))  # one draw, as before: the vein geometry after it is unchanged
+    force = float(math.exp(math.log(PUNCTURE_FORCE_MIN_N) + u * (math.log(hi) - math.log(PUNCTURE_FORCE_MIN_N))))
     return force, float(rng.uniform(10e-6, 15e-6))
 
 
@@ -145,7 +161,7 @@ def generate_veins(rng: np.random.Generator, half_extent_m: tuple[float, float])
         if pts.shape[0] < 20 or _ends_inside(pts, hx, hy):
             continue
         radius = _radius_profile(rng, pts.shape[0], rng.uniform(46e-6, 58e-6), rng.uniform(0.0, 40.0))
-        veins.append(Vein(pts, radius, *_wall(rng)))
+        veins.append(Vein(pts, radius, *_wall(rng, radius)))
     mains = list(veins)
     for _ in range(int(rng.integers(2, 5))):
         parent = mains[int(rng.integers(0, len(mains)))]
@@ -159,5 +175,5 @@ def generate_veins(rng: np.random.Generator, half_extent_m: tuple[float, float])
         parent_r = float(parent.radius_m[k])
         r0 = min(rng.uniform(32e-6, 42e-6), parent_r * 0.9)
         radius = _radius_profile(rng, pts.shape[0], r0, rng.uniform(0.0, 60.0))
-        veins.append(Vein(pts, radius, *_wall(rng)))
+        veins.append(Vein(pts, radius, *_wall(rng, radius)))
     return tuple(veins)

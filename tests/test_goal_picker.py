@@ -51,3 +51,22 @@ def test_falls_back_to_a_crossing_vein_when_no_aligned_one_is_in_reach() -> None
 def test_no_vein_at_all_is_a_usage_error() -> None:
     with pytest.raises(UsageError, match="no vein"):
         pick_goal(np.full((480, 640, 3), 128, np.uint8), (320.0, 240.0))
+
+
+def test_avoids_a_crossing_where_the_mask_is_widest() -> None:
+    # Two 12 px veins cross at (400, 250): the vessel mask is widest there, so its distance-transform
+    # maximum (once the goal) sits between the vessels. The goal must lie on one vein, away from the crossing.
+    image = retina_with([((200, 180), (600, 320), 12), ((200, 320), (600, 180), 12)])
+    u, v = pick_goal(image, (330.0, 250.0), approach_from_uv_px=(-700.0, 250.0))
+    assert math.hypot(u - 400, v - 250) > 24
+    on_first = abs((v - 180) - (u - 200) * 140 / 400) / math.hypot(1, 140 / 400)
+    on_second = abs((v - 320) + (u - 200) * 140 / 400) / math.hypot(1, 140 / 400)
+    assert min(on_first, on_second) <= 2.0  # on a centreline
+
+
+def test_avoids_two_veins_merged_side_by_side() -> None:
+    # Two parallel 12 px veins 10 px apart merge into a 22 px band (a point between them is on neither); a
+    # single vein of the same width lies elsewhere in reach.
+    image = retina_with([((150, 200), (600, 200), 12), ((150, 210), (600, 210), 12), ((150, 320), (600, 320), 12)])
+    _, v = pick_goal(image, (300.0, 260.0), approach_from_uv_px=(-700.0, 260.0))
+    assert abs(v - 320) <= 2

@@ -6,7 +6,7 @@ name: cannulation
 params:                        # protocol knobs; variants include this file with other values
   navigate_height_mm: 0.25     # navigate this far above the nominal retina, then lower (veins reach 0.12)
   lower_speed_mm_s: 0.1
-  insert_speed_mm_s: 0.1
+  insert_speed_mm_s: 0.2      # the speed the puncture CNN is evaluated at (rvc-bt eval puncture)
   hold_s: 2.0                  # infusion time
 root:
   sequence: cannulation

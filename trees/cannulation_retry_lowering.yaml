@@ -39,7 +39,7 @@ root:
       child:
         skill: InsertUntilPuncture
         name: insert
-        params: {speed_mm_s: 0.1, max_depth_um: 300}
+        params: {speed_mm_s: 0.2, max_depth_um: 300}
     - skill: Hold
       name: infuse
       params: {duration_s: 2.0}

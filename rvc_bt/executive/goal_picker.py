@@ -35,6 +35,16 @@ def vein_direction(mask: NDArray[np.uint8], sigma_px: float = 6.0) -> NDArray[np
     The mask's gradients point across a vessel; the structure tensor's dominant orientation is that
     across-direction, and the vessel runs perpendicular to it.
     """
+    return vein_orientation(mask, sigma_px)[0]
+
+
+def vein_orientation(mask: NDArray[np.uint8], sigma_px: float = 6.0) -> tuple[NDArray[np.float64],
+                                                                               NDArray[np.float64]]:
+    """Per pixel: the vessel's direction (as `vein_direction`) and the structure tensor's coherence in [0, 1].
+
+    Coherence is 1 where one straight vessel passes and drops where vessels cross or branch (two
+    orientations in the window): the centreline's widest points lie there, and a goal there is ambiguous.
+    """
     m = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), 2.0)
     gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
@@ -42,18 +52,25 @@ def vein_direction(mask: NDArray[np.uint8], sigma_px: float = 6.0) -> NDArray[np
     jyy = cv2.GaussianBlur(gy * gy, (0, 0), sigma_px)
     jxy = cv2.GaussianBlur(gx * gy, (0, 0), sigma_px)
     across = 0.5 * np.arctan2(2.0 * jxy, jxx - jyy)
-    return np.asarray(across + math.pi / 2.0, dtype=np.float64)
+    coherence = np.sqrt((jxx - jyy) ** 2 + 4.0 * jxy * jxy) / np.maximum(jxx + jyy, 1e-9)
+    return np.asarray(across + math.pi / 2.0, dtype=np.float64), np.asarray(coherence, dtype=np.float64)
 
 
 def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reach_px: float = 180.0,
               min_half_width_px: float = 3.5, border_px: int = 40,
               needle_keepout_px: float = 40.0, approach_from_uv_px: tuple[float, float] | None = None,
-              max_approach_angle_deg: float = 25.0) -> tuple[float, float]:
+              max_approach_angle_deg: float = 25.0, junction_keepout_px: int = 24,
+              min_coherence: float = 0.6, max_half_width_px: float = 9.0) -> tuple[float, float]:
     """Return a goal pixel (u, v) on a vein near the tip; UsageError when there is none.
 
     `approach_from_uv_px`: where the needle comes from in the image (the trocar's pixel, usually off the
     image); when given, only points whose vein runs within `max_approach_angle_deg` of the line from there
     are chosen, unless no such point is in reach (then the best-aligned one is, with a smaller score).
+    Points within `junction_keepout_px` of a crossing or branching (structure-tensor coherence below
+    `min_coherence`) are chosen only when nothing else is in reach: there the mask is widest, so the
+    centreline's maximum lands between the vessels, up to a radius off either. So are centreline points
+    wider than `max_half_width_px` (9 px ≈ 66 µm at 136 px/mm, above the widest single vein, 60 µm, plus
+    blur): two veins running side by side merge into one wide band there.
     """
     height, width = image_bgr.shape[:2]
     mask = vessel_mask(image_bgr)
@@ -75,8 +92,14 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
                          "pass --goal X,Y")
     # Prefer wide, straight-ish vein points (high distance) that are close to the tip.
     score = distance[vs, us] - 0.01 * reach
+    direction, coherence = vein_orientation(mask)
+    on_vessel = np.where(mask > 0, coherence, 1.0).astype(np.float32)  # background does not count
+    size = 2 * junction_keepout_px + 1
+    near_junction = cv2.erode(on_vessel, np.ones((size, size), np.uint8))[vs, us] < min_coherence
+    merged = distance[vs, us] > max_half_width_px
+    score = score - np.where(near_junction | merged, 50.0, 0.0)  # a crossing or a merge only as a last resort
     if approach_from_uv_px is not None:
-        along = vein_direction(mask)[vs, us]
+        along = direction[vs, us]
         au, av = us - approach_from_uv_px[0], vs - approach_from_uv_px[1]
         cos = np.abs(np.cos(along) * au + np.sin(along) * av) / np.maximum(np.hypot(au, av), 1e-9)
         aligned = cos >= math.cos(math.radians(max_approach_angle_deg))

@@ -17,7 +17,8 @@ from rvc_bt.skills.motion import drive
 
 
 class InsertUntilPunctureParams(PluginParams):
-    speed_mm_s: float = Field(0.1, gt=0, le=0.5, description="insertion speed along the tip axis (mm/s)")
+    speed_mm_s: float = Field(0.2, gt=0, le=0.5,
+                              description="insertion speed along the tip axis (mm/s); `eval puncture` uses 0.2")
     max_depth_um: float = Field(300.0, gt=0, le=1000, description="fail when no puncture within this depth (µm)")
 
 
