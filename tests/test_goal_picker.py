@@ -70,3 +70,11 @@ def test_avoids_two_veins_merged_side_by_side() -> None:
     image = retina_with([((150, 200), (600, 200), 12), ((150, 210), (600, 210), 12), ((150, 320), (600, 320), 12)])
     _, v = pick_goal(image, (300.0, 260.0), approach_from_uv_px=(-700.0, 260.0))
     assert abs(v - 320) <= 2
+
+
+def test_avoids_a_narrow_angle_branching() -> None:
+    # A vein forks at (400, 250) into two branches 12° apart: just past the fork they still touch, the mask
+    # widens and stays coherent. The goal must be on a single vessel, away from the fork.
+    image = retina_with([((150, 250), (400, 250), 12), ((400, 250), (620, 230), 12), ((400, 250), (620, 276), 12)])
+    u, v = pick_goal(image, (330.0, 300.0), approach_from_uv_px=(-700.0, 250.0))
+    assert not (410 <= u <= 460), (u, v)  # not where the branches overlap (the band is wider than one vein)

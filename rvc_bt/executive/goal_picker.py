@@ -60,7 +60,8 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
               min_half_width_px: float = 3.5, border_px: int = 40,
               needle_keepout_px: float = 40.0, approach_from_uv_px: tuple[float, float] | None = None,
               max_approach_angle_deg: float = 25.0, junction_keepout_px: int = 24,
-              min_coherence: float = 0.6, max_half_width_px: float = 9.0) -> tuple[float, float]:
+              min_coherence: float = 0.6, max_half_width_px: float = 9.0,
+              max_widening: float = 1.2, widening_window_px: int = 40) -> tuple[float, float]:
     """Return a goal pixel (u, v) on a vein near the tip; UsageError when there is none.
 
     `approach_from_uv_px`: where the needle comes from in the image (the trocar's pixel, usually off the
@@ -70,7 +71,9 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
     `min_coherence`) are chosen only when nothing else is in reach: there the mask is widest, so the
     centreline's maximum lands between the vessels, up to a radius off either. So are centreline points
     wider than `max_half_width_px` (9 px ≈ 66 µm at 136 px/mm, above the widest single vein, 60 µm, plus
-    blur): two veins running side by side merge into one wide band there.
+    blur): two veins running side by side merge into one wide band there; and points more than
+    `max_widening` times wider than the narrowest centreline within `widening_window_px` (a narrow-angle
+    branching, where two vessels merge before they part, keeps a high coherence but widens).
     """
     height, width = image_bgr.shape[:2]
     mask = vessel_mask(image_bgr)
@@ -96,7 +99,10 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
     on_vessel = np.where(mask > 0, coherence, 1.0).astype(np.float32)  # background does not count
     size = 2 * junction_keepout_px + 1
     near_junction = cv2.erode(on_vessel, np.ones((size, size), np.uint8))[vs, us] < min_coherence
-    merged = distance[vs, us] > max_half_width_px
+    ridge_width = np.where(ridge, distance, np.float32(1e6)).astype(np.float32)
+    window = 2 * widening_window_px + 1
+    narrowest = cv2.erode(ridge_width, np.ones((window, window), np.uint8))[vs, us]
+    merged = (distance[vs, us] > max_half_width_px) | (distance[vs, us] > max_widening * narrowest)
     score = score - np.where(near_junction | merged, 50.0, 0.0)  # a crossing or a merge only as a last resort
     if approach_from_uv_px is not None:
         along = direction[vs, us]
