@@ -119,26 +119,30 @@ def _radius_profile(rng: np.random.Generator, count: int, r0_m: float, taper_per
     return np.clip(r, MIN_RADIUS_M, MAX_RADIUS_M)
 
 
-# Wall strength: log-uniform between a floor and a ceiling that grows with the vein's size. The floor sits above
-# what the contact detector's overshoot stores (max 13.5 µm × ~171 N/m ≈ 2.3 mN over 200 lowerings), so a wall
-# does not give while lowering; the ceiling scales with the radius (the wall thickens with the vein), so the
-# push stored at puncture (F / ~171 N/m, 70 µm at 12 mN) stays well inside the lumen of thin veins too.
+# Wall strength: log-uniform between a floor and a ceiling set by the vein's lumen. The floor sits above what
+# the contact detector's overshoot stores (max 13.5 µm × ~171 N/m ≈ 2.3 mN over 200 lowerings), so a wall does
+# not give while lowering. The ceiling keeps the push stored at puncture (F / k_series, the nominal tip's
+# depth past the wall when it gives) within LUMEN_FILL of the lumen's diameter, so the pop lands in the lumen
+# and not on the lower wall (a 6 mN wall on a 30 µm-radius vein with a 12 µm wall did: a double puncture).
 PUNCTURE_FORCE_MIN_N = 2.5e-3
-PUNCTURE_FORCE_MAX_N = 12e-3  # for a vein of radius >= PUNCTURE_FULL_RADIUS_M
-PUNCTURE_FULL_RADIUS_M = 55e-6
+PUNCTURE_FORCE_MAX_N = 12e-3
+PUSH_STIFFNESS_N_M = 155.0  # the softest needle–vein series stiffness (sim.tissue.TissueParams, vein −20 %)
+LUMEN_FILL = 0.7
 
 
-def puncture_force_ceiling_n(radius_m: float) -> float:
-    """The strongest wall a vein of this (median) radius may have: 12 mN × r / 55 µm, capped at 12 mN."""
-    return PUNCTURE_FORCE_MAX_N * min(1.0, radius_m / PUNCTURE_FULL_RADIUS_M)
+def puncture_force_ceiling_n(radius_m: float, wall_m: float) -> float:
+    """The strongest wall a vein of this (median) radius and wall thickness may have (N)."""
+    lumen_diameter_m = 2.0 * max(radius_m - wall_m, 0.0)
+    return min(PUNCTURE_FORCE_MAX_N, LUMEN_FILL * lumen_diameter_m * PUSH_STIFFNESS_N_M)
 
 
 def _wall(rng: np.random.Generator, radius_m: NDArray[np.float64]) -> tuple[float, float]:
-    """Per-vein puncture force (log-uniform 2.5 mN .. ceiling(r), subtle and strong walls) and wall thickness."""
-    hi = max(puncture_force_ceiling_n(float(np.median(radius_m))), PUNCTURE_FORCE_MIN_N * 1.5)
-    u = float(rng.uniform(0.0, 1.0))  # one draw, as before: the vein geometry after it is unchanged
+    """Per-vein puncture force (log-uniform 2.5 mN .. ceiling, subtle and strong walls) and wall thickness."""
+    u = float(rng.uniform(0.0, 1.0))  # the same two draws as ever: the vein geometry after them is unchanged
+    wall = float(rng.uniform(10e-6, 15e-6))
+    hi = max(puncture_force_ceiling_n(float(np.median(radius_m)), wall), PUNCTURE_FORCE_MIN_N * 1.2)
     force = float(math.exp(math.log(PUNCTURE_FORCE_MIN_N) + u * (math.log(hi) - math.log(PUNCTURE_FORCE_MIN_N))))
-    return force, float(rng.uniform(10e-6, 15e-6))
+    return force, wall
 
 
 def generate_veins(rng: np.random.Generator, half_extent_m: tuple[float, float]) -> tuple[Vein, ...]:

@@ -12,7 +12,7 @@ from rvc_bt.errors import UsageError
 from sim.camera_model import CameraModel
 from sim.scene import GOAL_BORDER_PX, GOAL_MIN_RADIUS_M, EyeScene, make_scene
 from sim.tissue import TissueParams
-from sim.veins import Vein, puncture_force_ceiling_n
+from sim.veins import PUSH_STIFFNESS_N_M, Vein, puncture_force_ceiling_n
 
 SEEDS = range(8)
 
@@ -73,23 +73,26 @@ def test_vein_diameters_lie_in_60_to_120_um(seed: int) -> None:
         assert 2 * vein.radius_m.min() >= 60e-6 and 2 * vein.radius_m.max() <= 120e-6
         spacing = np.linalg.norm(np.diff(vein.centreline_m, axis=0), axis=1)
         assert np.all((spacing > 20e-6) & (spacing < 50e-6))
-        assert 2.5e-3 <= vein.puncture_force_n <= puncture_force_ceiling_n(float(np.median(vein.radius_m)))
+        assert 2.5e-3 <= vein.puncture_force_n <= max(3e-3, puncture_force_ceiling_n(float(np.median(vein.radius_m)),
+                                                                               vein.wall_thickness_m))
         assert 10e-6 <= vein.wall_thickness_m <= 15e-6
 
 
 def test_wall_strengths_span_subtle_and_strong() -> None:
     forces = [v.puncture_force_n for s in range(40) for v in make_scene(s).veins]
-    assert min(forces) < 3e-3 and max(forces) > 10e-3
+    assert min(forces) < 3e-3 and max(forces) > 7e-3  # subtle (2.5 mN) to strong (the widest lumens, ~9 mN)
 
 
-def test_the_push_stored_at_puncture_fits_inside_the_vein() -> None:
+def test_the_push_stored_at_puncture_fits_inside_the_lumen() -> None:
     # F / k_series is how far the nominal tip is past the wall when it gives: the pop must land in the lumen,
-    # not on the lower wall (thin veins with strong walls made the pop a double puncture).
+    # not on the lower wall (strong walls on thin veins made the pop a double puncture).
     k = TissueParams()
     k_series = 1.0 / (1.0 / k.needle_stiffness_n_m + 1.0 / (k.vein_stiffness_n_m * (1.0 - k.vein_stiffness_spread)))
+    assert PUSH_STIFFNESS_N_M == pytest.approx(k_series, rel=0.01)
     for s in range(40):
         for vein in make_scene(s).veins:
-            assert vein.puncture_force_n / k_series < 0.8 * 2.0 * float(np.median(vein.radius_m))
+            lumen_diameter = 2.0 * (float(np.median(vein.radius_m)) - vein.wall_thickness_m)
+            assert vein.puncture_force_n / k_series <= max(0.75 * lumen_diameter, 3e-3 / k_series)
 
 
 def test_vein_closest_gives_lateral_distance_radius_and_segment() -> None:
