@@ -30,7 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             transport = TransportConfig(listen=(DEFAULT_LISTEN,), ns=transport.ns)
         config = SimConfig(seed=args.seed, realtime=args.realtime, render=not args.no_render,
                            motion=EyeMotion(amplitude_m, freq_hz), transport=transport)
-        return serve_forever(config)
+        return serve_forever(config, exit_with_parent=args.exit_with_parent)
     except UsageError as exc:
         sys.stderr.write(f"python -m sim: error: {exc}\n")
         return 2

@@ -9,6 +9,7 @@ current state seq; real time: a wall-clock loop at 60 Hz. See docs/sim.md for th
 
 from __future__ import annotations
 
+import os
 import queue
 import signal
 import threading
@@ -365,9 +366,26 @@ class _Undeclare:
         self._queryable.undeclare()
 
 
-def serve_forever(config: SimConfig) -> int:
-    """Run the device until SIGINT/SIGTERM; returns the exit code (0 on a clean shutdown)."""
+def _stop_when_orphaned(server: SimServer, period_s: float = 0.5) -> None:
+    """Stop the server once this process's parent has gone (it is re-parented): an embedded simulator
+    must not outlive an executive that was killed before it could stop it."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not server._stop.wait(period_s):
+            if os.getppid() != parent:
+                _log.warning("parent exited: stopping", parent_pid=parent)
+                server.stop()
+                return
+
+    threading.Thread(target=watch, name="sim-parent-watch", daemon=True).start()
+
+
+def serve_forever(config: SimConfig, exit_with_parent: bool = False) -> int:
+    """Run the device until SIGINT/SIGTERM (or its parent's exit); returns the exit code (0 when clean)."""
     server = SimServer(config)
+    if exit_with_parent:
+        _stop_when_orphaned(server)
 
     def _on_signal(signum: int, _frame: object) -> None:
         server.stop()

@@ -88,7 +88,7 @@ def test_the_push_stored_at_puncture_fits_inside_the_lumen() -> None:
     # not on the lower wall (strong walls on thin veins made the pop a double puncture).
     k = TissueParams()
     k_series = 1.0 / (1.0 / k.needle_stiffness_n_m + 1.0 / (k.vein_stiffness_n_m * (1.0 - k.vein_stiffness_spread)))
-    assert PUSH_STIFFNESS_N_M == pytest.approx(k_series, rel=0.01)
+    assert pytest.approx(k_series, rel=0.01) == PUSH_STIFFNESS_N_M
     for s in range(40):
         for vein in make_scene(s).veins:
             lumen_diameter = 2.0 * (float(np.median(vein.radius_m)) - vein.wall_thickness_m)

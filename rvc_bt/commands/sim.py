@@ -39,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion", default=None, metavar="AMPLITUDE_UM,FREQ_HZ",
                         help="breathing-like eye motion, e.g. 50,0.3 (off by default)")
     parser.add_argument("--no-render", action="store_true", help="physics only: publish no frames")
+    parser.add_argument("--exit-with-parent", action="store_true",
+                        help="stop when the process that started this one exits (embedded simulators)")
     add_transport_arguments(parser)
 
 

@@ -23,7 +23,7 @@ def free_loopback_endpoint() -> str:
 
 def start_simulator(args: Sequence[str], ready_timeout_s: float = 60.0) -> subprocess.Popen[str]:
     """Start `python -m sim ARGS` and wait for its ready line (blocks); the caller stops it."""
-    proc = subprocess.Popen([sys.executable, "-m", "sim", *args], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "sim", "--exit-with-parent", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
     assert proc.stdout is not None
     deadline = time.monotonic() + ready_timeout_s
