@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import structlog
 
 from rvc_bt.bench.sim_bench import SimClient, free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.commands.calibrate import calibrate_over
@@ -106,20 +107,24 @@ def test_missing_file_says_how_to_make_one(tmp_path: Path) -> None:
 
 
 def test_routine_over_the_simulator_fits_the_true_camera() -> None:
+    # Seed 21's grid once made the warm-started QP report "infeasible" at five corners (zero velocity
+    # for a tick each); a cold re-solve of the same QP is feasible, so no tick may stop the robot now.
     endpoint = free_loopback_endpoint()
-    proc = start_simulator(["--seed", "31", "--listen", endpoint])
+    proc = start_simulator(["--seed", "21", "--listen", endpoint])
     client = None
     try:
         client = SimClient([endpoint], digest_frames=False)
         client.wait_ready()
         camera = query(client.session, client.keys.camera_info, CameraInfo, 10.0)
         robot = RobotModel(query(client.session, client.keys.robot_description, RobotDescription, 10.0))
-        routine = calibrate_over(client, robot, camera, CalibrationSettings())
+        with structlog.testing.capture_logs() as logs:
+            routine = calibrate_over(client, robot, camera, CalibrationSettings())
     finally:
         if client is not None:
             client.close()
         stop_simulator(proc)
     assert not routine.failed, routine.progress.message
+    assert [e for e in logs if e["event"] == "mpc_zero_velocity"] == []
     cal = routine.result
     assert cal is not None and cal.points == 9
     assert cal.residual_px <= 0.5

@@ -170,6 +170,7 @@ class RcmMpc:
                              + 2.0 * s.effort_weight * np.kron(np.diag(self.blocks), np.eye(n)))
         self._qp: proxsuite.proxqp.dense.QP | None = None
         self._last_dq = np.zeros(n)
+        self.cold_restarts = 0  # solves a warm start failed and a cold start re-solved (for benches and logs)
 
     def reset(self) -> None:
         """Forget the warm start and the previous command (e.g. after a stop)."""
@@ -182,6 +183,21 @@ class RcmMpc:
         _log.warning("mpc_zero_velocity", status=status.value, reason=message)
         return MpcResult(np.zeros(self.n_joints), status, (time.perf_counter() - started) * 1e6, 0, rcm,
                          np.zeros((self.settings.horizon, 3)), message)
+
+    def _new_qp(self, hessian: Array, gradient: Array, c_mat: Array, lower_b: Array, upper_b: Array,
+                v_box: Array) -> proxsuite.proxqp.dense.QP:
+        """A fresh dense ProxQP problem with this controller's settings (kept for warm starts)."""
+        s = self.settings
+        qp = proxsuite.proxqp.dense.QP(self.n_var, 0, self.n_in, True)
+        qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        qp.settings.eps_abs = s.eps_abs
+        qp.settings.eps_rel = 0.0
+        qp.settings.max_iter = s.max_iter
+        qp.settings.verbose = False
+        qp.settings.compute_timings = True
+        qp.init(hessian, gradient, None, None, c_mat, lower_b, upper_b, -v_box, v_box)
+        self._qp = qp
+        return qp
 
     def solve(self, q: Array, request: MotionRequest, dq_now: Array | None = None) -> MpcResult:
         """Compute the joint velocity to command now (blocks for one QP solve, ~100 µs)."""
@@ -305,18 +321,18 @@ class RcmMpc:
 
         qp = self._qp
         if qp is None:
-            qp = proxsuite.proxqp.dense.QP(self.n_var, 0, self.n_in, True)
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            qp.settings.eps_abs = s.eps_abs
-            qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = s.max_iter
-            qp.settings.verbose = False
-            qp.settings.compute_timings = True
-            qp.init(hessian, gradient, None, None, c_mat, lower_b, upper_b, -v_box, v_box)
-            self._qp = qp
+            qp = self._new_qp(hessian, gradient, c_mat, lower_b, upper_b, v_box)
         else:
             qp.update(hessian, gradient, None, None, c_mat, lower_b, upper_b, -v_box, v_box)
         qp.solve()
+        status = qp.results.info.status
+        if status != proxsuite.proxqp.PROXQP_SOLVED:
+            # Warm-started from the previous tick, ProxQP now and then declares a feasible QP infeasible
+            # (seen: navigation stopped by a "primal infeasible" that a cold solve of the same QP solved).
+            # Only a cold solve's verdict counts.
+            qp = self._new_qp(hessian, gradient, c_mat, lower_b, upper_b, v_box)
+            qp.solve()
+            self.cold_restarts += 1
         info = qp.results.info
         status = info.status
         solution = np.array(qp.results.x)
