@@ -78,3 +78,11 @@ def test_avoids_a_narrow_angle_branching() -> None:
     image = retina_with([((150, 250), (400, 250), 12), ((400, 250), (620, 230), 12), ((400, 250), (620, 276), 12)])
     u, v = pick_goal(image, (330.0, 300.0), approach_from_uv_px=(-700.0, 250.0))
     assert not (410 <= u <= 460), (u, v)  # not where the branches overlap (the band is wider than one vein)
+
+
+def test_a_vein_beyond_the_reach_is_still_chosen_when_it_is_the_only_one() -> None:
+    # An eye whose veins all run near the edges of the view (seed 30017 of the bench): out of the preferred
+    # reach, but a surgeon would still click one, and the robot can get there.
+    image = retina_with([((60, 420), (600, 420), 12)])
+    _, v = pick_goal(image, (330.0, 200.0), reach_px=180.0, approach_from_uv_px=(-700.0, 240.0))
+    assert abs(v - 420) <= 2

@@ -62,7 +62,8 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
               max_approach_angle_deg: float = 25.0, junction_keepout_px: int = 24,
               min_coherence: float = 0.6, max_half_width_px: float = 9.0,
               max_widening: float = 1.2, widening_window_px: int = 40) -> tuple[float, float]:
-    """Return a goal pixel (u, v) on a vein near the tip; UsageError when there is none.
+    """Return a goal pixel (u, v) on a vein near the tip (within `reach_px` when there is one there, else
+    anywhere in view); UsageError when there is none.
 
     `approach_from_uv_px`: where the needle comes from in the image (the trocar's pixel, usually off the
     image); when given, only points whose vein runs within `max_approach_angle_deg` of the line from there
@@ -90,8 +91,10 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
     behind_needle = (offset_u < 0) & (np.abs(offset_v) < needle_keepout_px)
     inside = (us > border_px) & (us < width - border_px) & (vs > border_px) & (vs < height - border_px)
     ok = inside & ~behind_needle & (reach < reach_px) & (reach > 10)
+    if not np.any(ok):  # veins only far off (an eye with veins near the edges): any vein in view will do
+        ok = inside & ~behind_needle & (reach > 10)
     if not np.any(ok):
-        raise UsageError(f"no vein within {reach_px:.0f} px of the needle tip to choose a goal from; "
+        raise UsageError("no vein in view away from the needle and the image border to choose a goal from; "
                          "pass --goal X,Y")
     # Prefer wide, straight-ish vein points (high distance) that are close to the tip.
     score = distance[vs, us] - 0.01 * reach
