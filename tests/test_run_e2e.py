@@ -33,6 +33,17 @@ def test_navigation_tree_runs_end_to_end_in_lockstep(tmp_path: Path) -> None:
     assert 0 < summary["duration_s"] <= 20.0
 
 
+def test_navigation_starts_when_the_defocused_tip_is_invisible_at_home(tmp_path: Path) -> None:
+    # Seed 30126: at home (1.5 mm) the faint, defocused needle over a vein junction is not found at all;
+    # navigation once failed after 10 frames. It descends to its height by kinematics and finds it there.
+    out = tmp_path / "run.json"
+    proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "30126", "--no-record",
+                               "--json", str(out)), capture_output=True, text=True, timeout=240, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads(out.read_text())
+    assert summary["outcome"] == "success" and summary["xy_error_um"] <= 15.0
+
+
 def test_watch_shows_the_live_tree_of_a_running_trial(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = subprocess.Popen(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "22", "--listen", endpoint),

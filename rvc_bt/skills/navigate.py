@@ -1,6 +1,7 @@
 """Navigate: planar visual servoing of the detected tip onto the goal pixel, at the current height.
 
-With `height_mm` set, the tip first moves to that height above the nominal retina (rvc_bt.model.eye: the
+With `height_mm` set, the tip first moves to that height above the nominal retina (by kinematics if
+the defocused tip cannot be found yet; `max_lost_frames` counts from that height on) (rvc_bt.model.eye: the
 eye model a planner uses as a prior; contact detection, not this height, decides where the vein is).
 Each new frame gives the error between the goal and the tracked tip; the calibration turns it into a
 robot-frame XY correction of where the tip was when that frame was taken, and the MPC drives there on the
@@ -19,6 +20,8 @@ from rvc_bt.control.path_constraint import PathConstraint
 from rvc_bt.model.eye import EyeGeometry
 from rvc_bt.plugins.base import PluginParams, Skill
 from rvc_bt.skills.motion import drive
+
+DESCENT_BAND_M = 20e-6  # "at the navigation height" within this
 
 
 class NavigateParams(PluginParams):
@@ -102,7 +105,11 @@ class Navigate(Skill):
             self.feedback_message = "no goal (WaitForGoal must run first)"
             return py_trees.common.Status.FAILURE
         self._update_target()
-        if self._lost >= self.params.max_lost_frames:
+        # High above the retina (at home, 1.5 mm) a defocused tip can be too faint to find: the move to
+        # the navigation height needs no image (kinematics, straight down onto a safe plane), and the tip
+        # comes into focus on the way. Lost frames count once the tip is at that height.
+        descending = abs(float(ctx.kinematics().tip_m[2]) - self._height_m) > DESCENT_BAND_M
+        if self._lost >= self.params.max_lost_frames and not descending:
             self.feedback_message = f"tip not visible for {self._lost} frames"
             return py_trees.common.Status.FAILURE
         speed_m_s = float(np.linalg.norm(ctx.kinematics().tip_jacobian @ ctx.robot.dq))
@@ -121,5 +128,8 @@ class Navigate(Skill):
         if not result.ok:
             self.feedback_message = f"MPC {result.status.value}: {result.message}"
             return py_trees.common.Status.FAILURE
-        self.feedback_message = f"error {ctx.shared.get('nav_error_px', float('nan'))} px"
+        if self._lost and descending:
+            self.feedback_message = "descending to the navigation height; tip not visible yet"
+        else:
+            self.feedback_message = f"error {ctx.shared.get('nav_error_px', float('nan'))} px"
         return py_trees.common.Status.RUNNING
