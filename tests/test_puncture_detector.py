@@ -126,7 +126,7 @@ def test_a_torch_file_that_is_not_puncture_weights_is_refused(tmp_path: Path) ->
 
 
 def test_confirmation_rule_needs_consecutive_frames() -> None:
-    rule = ConfirmationRule(threshold=0.6, confirm_frames=3)
+    rule = ConfirmationRule(threshold=0.6, confirm_frames=3, certain=None)
     assert rule.first_detection(np.array([0.7, 0.7, 0.1, 0.7, 0.7, 0.9, 0.9])) == 5
     assert rule.first_detection(np.array([0.7, 0.5, 0.7])) is None
     assert ConfirmationRule(threshold=0.5, confirm_frames=1).first_detection(np.array([0.1, 0.5])) == 1
@@ -135,6 +135,16 @@ def test_confirmation_rule_needs_consecutive_frames() -> None:
         ConfirmationRule(threshold=1.0)
     with pytest.raises(UsageError):
         ConfirmationRule(confirm_frames=0)
+
+
+def test_one_certain_frame_confirms_at_once() -> None:
+    # A strong pop reads p ~ 1.0 in its first frame; resting on the lower wall afterwards, p flickers.
+    rule = ConfirmationRule()  # 0.9 x 2, or one frame >= 0.99
+    assert rule.first_detection(np.array([0.01, 0.01, 1.0, 0.72, 0.79, 0.52, 1.0])) == 2
+    assert rule.first_detection(np.array([0.01, 0.95, 0.5, 0.95, 0.98])) == 4  # the 2-frame clause
+    assert ConfirmationRule(certain=None).first_detection(np.array([0.01, 1.0, 0.72, 0.79])) is None
+    with pytest.raises(UsageError):
+        ConfirmationRule(threshold=0.9, certain=0.8)
 
 
 def test_detector_refuses_a_wrong_crop_size(detector: PunctureDetector) -> None:

@@ -81,27 +81,38 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
 
 @dataclass(frozen=True)
 class ConfirmationRule:
-    """Declare puncture when p ≥ `threshold` on `confirm_frames` consecutive camera frames.
+    """Declare puncture when p ≥ `threshold` on `confirm_frames` consecutive camera frames, or at once when
+    one frame reaches `certain` (None: never).
 
     Defaults chosen on the held-out clips (MODEL_CARD.md): 0.9 × 2 frames halves the false alarms of
-    0.5 × 2 for one more miss in 85 and the same median delay.
+    0.5 × 2 for one more miss in 85 and the same median delay. A strong wall's pop reads p ≈ 1.0 in its
+    first frame, but the tip may then rest on the vein's lower wall (the needle bows again) and p flickers
+    below 0.9 while the insertion pushes on towards a double puncture; one frame at ≥ 0.99 gave no false
+    alarm on 360 held-out clips.
     """
 
     threshold: float = 0.9
     confirm_frames: int = 2
+    certain: float | None = 0.99
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
             raise UsageError(f"ConfirmationRule.threshold must be in (0, 1), got {self.threshold}")
         if self.confirm_frames < 1:
             raise UsageError(f"ConfirmationRule.confirm_frames must be >= 1, got {self.confirm_frames}")
+        if self.certain is not None and not self.threshold <= self.certain < 1.0:
+            raise UsageError(f"ConfirmationRule.certain must be in [threshold, 1) or None, got {self.certain}")
+
+    def confirms(self, p: float, run: int) -> bool:
+        """Whether a frame of probability `p`, the `run`-th in a row at or above the threshold, confirms."""
+        return run >= self.confirm_frames or (self.certain is not None and p >= self.certain)
 
     def first_detection(self, probabilities: NDArray[np.float64]) -> int | None:
         """Index of the frame at which a sequence of p values first confirms a puncture, or None."""
         run = 0
         for i, p in enumerate(probabilities):
             run = run + 1 if p >= self.threshold else 0
-            if run >= self.confirm_frames:
+            if self.confirms(float(p), run):
                 return i
         return None
 
@@ -158,7 +169,7 @@ class PunctureDetector:
         self.probability = p
         self._consecutive = self._consecutive + 1 if p >= self.rule.threshold else 0
         index = self._buffer.frames_seen - 1
-        if not self.detected and self._consecutive >= self.rule.confirm_frames:
+        if not self.detected and self.rule.confirms(p, self._consecutive):
             self.detected, self.detected_frame = True, index
         return PunctureReading(frame_index=index, probability=p, detected=self.detected,
                                consecutive=self._consecutive,
