@@ -229,9 +229,12 @@ class SimServer:
         self.session = session = open_session(self.config.transport)
         keys = self.keys
         # All three express and of one priority: one queue, so a state never overtakes its frame or truth.
-        self._pub_frame = TypedPublisher(session, keys.frame, express=True)
-        self._pub_truth = TypedPublisher(session, keys.sim_truth, express=True)
-        self._pub_state = TypedPublisher(session, keys.robot_state, express=True)
+        # Never dropped under congestion: a lockstep client waits for each of them (TypedPublisher). In real
+        # time a frame may be dropped rather than let a slow viewer hold up the clock.
+        lockstep = not self.config.realtime
+        self._pub_frame = TypedPublisher(session, keys.frame, express=True, reliable_delivery=lockstep)
+        self._pub_truth = TypedPublisher(session, keys.sim_truth, express=True, reliable_delivery=True)
+        self._pub_state = TypedPublisher(session, keys.robot_state, express=True, reliable_delivery=True)
         self._subscribers: dict[str, TypedSubscriber[Any]] = {
             "robot_command": TypedSubscriber(session, keys.robot_command, RobotCommand, self._on_command),
             "estop": TypedSubscriber(session, keys.estop, EStop, self._on_estop),

@@ -36,9 +36,9 @@ class DeviceLink:
         self.states: TypedSubscriber[RobotState] = TypedSubscriber(self.session, self.keys.robot_state, RobotState)
         self.frames: TypedSubscriber[Frame] = TypedSubscriber(self.session, self.keys.frame, Frame)
         self.goals: TypedSubscriber[Goal] = TypedSubscriber(self.session, self.keys.ui_goal, Goal)
-        self.commands = TypedPublisher(self.session, self.keys.robot_command, express=True)
+        self.commands = TypedPublisher(self.session, self.keys.robot_command, express=True, reliable_delivery=True)
         self.snapshots = TypedPublisher(self.session, self.keys.bt_snapshot)
-        self.estops = TypedPublisher(self.session, self.keys.estop, express=True)
+        self.estops = TypedPublisher(self.session, self.keys.estop, express=True, reliable_delivery=True)
 
     def fetch_info(self, timeout_s: float = 10.0) -> DeviceInfo:
         """Query the robot description and camera info (blocks; DeviceError naming the silent key)."""

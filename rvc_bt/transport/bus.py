@@ -176,13 +176,20 @@ class TypedSubscriber(Generic[M]):
 
 
 class TypedPublisher:
-    """Publish encoded messages on one key; `express=True` skips batching (commands, e-stop)."""
+    """Publish encoded messages on one key; `express=True` skips batching (commands, e-stop).
+
+    `reliable_delivery=True` makes a put wait for room in a full transmit queue instead of dropping the
+    message (Zenoh's default): what a lockstep peer waits for (state, frame, truth, commands, e-stop)
+    must never be dropped, or the loop stalls until the device re-publishes (0.2 s).
+    """
 
     def __init__(self, session: zenoh.Session, key: str, *, express: bool = False,
-                 priority: zenoh.Priority | None = None) -> None:
+                 priority: zenoh.Priority | None = None, reliable_delivery: bool = False) -> None:
         self.key = key
         self.published = 0
-        self._pub = session.declare_publisher(key, express=express, priority=priority)
+        congestion = zenoh.CongestionControl.BLOCK if reliable_delivery else zenoh.CongestionControl.DEFAULT
+        self._pub = session.declare_publisher(key, express=express, priority=priority,
+                                              congestion_control=congestion)
         self._closed = False
 
     def put(self, message: object, **encode_kw: Any) -> None:
