@@ -47,7 +47,7 @@ class FakeLink:
         self.journal = journal
         self.frames = FakeFrames()
 
-    def wait_state(self, after_seq: int, _timeout_s: float) -> RobotState:
+    def wait_state(self, after_seq: int, _timeout_s: float, resend: object = None) -> RobotState:
         seq = after_seq + 1
         self.journal.events.append(f"state {seq}")
         return RobotState(seq=seq, stamp_s=seq / 60.0, q=(0.0,) * N_JOINTS, dq=(0.0,) * N_JOINTS, mode="ok")

@@ -7,6 +7,8 @@ simulator's ground truth.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
@@ -17,6 +19,10 @@ from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
 from rvc_bt.transport.codec import CameraInfo, EStop, Frame, Goal, JsonMessage, RobotState
 from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
+
+# A lockstep device republishes its state every 0.2 s while it waits (sim.server.REPUBLISH_PERIOD_S);
+# a command unanswered for longer than that is presumed lost.
+RESEND_AFTER_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -46,9 +52,23 @@ class DeviceLink:
         camera = query(self.session, self.keys.camera_info, CameraInfo, timeout_s)
         return DeviceInfo(description=description, camera=camera)
 
-    def wait_state(self, after_seq: int, timeout_s: float) -> RobotState:
-        """Block until a robot state newer than `after_seq` arrives (DeviceError when the robot is silent)."""
-        state = self.states.wait_for(lambda s: s.seq > after_seq, timeout_s)
+    def wait_state(self, after_seq: int, timeout_s: float, resend: Callable[[], object] | None = None,
+                   resend_after_s: float = RESEND_AFTER_S) -> RobotState:
+        """Block until a robot state newer than `after_seq` arrives (DeviceError when the robot is silent).
+
+        With `resend` (lockstep), call it every `resend_after_s` without a newer state: a lost command
+        would otherwise stall a device that waits for it.
+        """
+        deadline = time.monotonic() + timeout_s
+        state = None
+        while state is None:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                break
+            state = self.states.wait_for(lambda s: s.seq > after_seq,
+                                         left if resend is None else min(left, resend_after_s))
+            if state is None and resend is not None and time.monotonic() < deadline:
+                resend()
         if state is None:
             raise DeviceError(f"robot: no state newer than seq {after_seq} on {self.keys.robot_state!r} "
                               f"within {timeout_s:.1f} s (is the robot device running?)")

@@ -28,6 +28,7 @@ class CommandLog:
     """The commands sent so far (for summaries, recordings and tests)."""
 
     sent: int = 0
+    resent: int = 0  # lockstep: the last command repeated because the device's state did not advance
     stops: int = 0
     last_reason: str = ""
     history: list[tuple[int, tuple[float, ...]]] = field(default_factory=list)
@@ -52,6 +53,7 @@ class RobotLink:
         self.sent_perf_s: float | None = None  # time.perf_counter() right after the last command went out
         self.log = CommandLog()
         self.last_dq = np.zeros(n_joints)
+        self.last_command: RobotCommand | None = None
 
     @property
     def q(self) -> Array:
@@ -100,6 +102,7 @@ class RobotLink:
                            dq=tuple(float(v) for v in values), sender=self.sender)
         self._publisher.put(cmd)
         self.sent_perf_s = time.perf_counter()
+        self.last_command = cmd
         self.last_dq = values
         self.log.sent += 1
         self.log.last_reason = self._pending_reason or "hold"
@@ -107,6 +110,19 @@ class RobotLink:
             self.log.history.append((cmd.seq, cmd.dq))
         self._pending = None
         return cmd
+
+    def resend(self) -> RobotCommand | None:
+        """Publish the last command again, unchanged (same seq: a device that already took it ignores it).
+
+        Lockstep recovery: a command lost on the way leaves the device republishing the state it answers.
+        """
+        if self.last_command is None:
+            return None
+        self._publisher.put(self.last_command)
+        self.log.resent += 1
+        _log.warning("command_resent", seq=self.last_command.seq, resent=self.log.resent,
+                     why="the device's state did not advance: the command was presumed lost")
+        return self.last_command
 
     def is_moving(self, threshold: float = 1e-12) -> bool:
         return bool(np.any(np.abs(self.last_dq) > threshold))

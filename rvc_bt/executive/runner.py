@@ -126,7 +126,7 @@ class Executive:
 
         Everything after `flush` is off the frame → command path: the device already has its command.
         """
-        state = self.link.wait_state(last_seq, self.state_timeout_s)
+        state = self._next_state(last_seq, self.state_timeout_s)
         self.robot.begin_tick(state)
         frame = self._frame_for(state)
         if frame is not None and frame.seq > self._last_frame_seq:
@@ -142,6 +142,10 @@ class Executive:
             self.on_tick(self.ticks, state, command, entries)
         self.gc.after_command()
         return state
+
+    def _next_state(self, after_seq: int, timeout_s: float) -> RobotState:
+        """The device's next state; in lockstep the last command is resent while the device does not advance."""
+        return self.link.wait_state(after_seq, timeout_s, resend=self.robot.resend if self.robot.lockstep else None)
 
     def _run_abort(self, last_seq: int) -> str:
         """Tick the abort policy (e.g. retract if safe, else hold) until it ends; a second Ctrl-C stops it."""
@@ -172,7 +176,7 @@ class Executive:
             if self.abort_root.status == py_trees.common.Status.RUNNING:
                 self.abort_root.stop(py_trees.common.Status.INVALID)
             with contextlib.suppress(DeviceError, KeyboardInterrupt):
-                nxt = self.link.wait_state(last_seq, min(1.0, self.state_timeout_s))
+                nxt = self._next_state(last_seq, min(1.0, self.state_timeout_s))
                 self.robot.begin_tick(nxt)
                 self.robot.stop("abort policy ended")
                 self.robot.flush()
@@ -189,7 +193,7 @@ class Executive:
         if state is None:
             return last_seq
         try:
-            nxt = self.link.wait_state(state.seq, min(1.0, self.state_timeout_s))
+            nxt = self._next_state(state.seq, min(1.0, self.state_timeout_s))
         except (DeviceError, KeyboardInterrupt):
             return last_seq
         self.robot.begin_tick(nxt)
