@@ -27,9 +27,8 @@ def sample_strip(channel: FloatImage, origin_px: NDArray[np.float64], axis: NDAr
 
     Outside the image the border pixel repeats, so a strip may reach past an edge without failing.
     """
-    normal = np.array([-axis[1], axis[0]])
-    ss, tt = np.meshgrid(s_px, t_px)
-    map_x = (origin_px[0] + ss * axis[0] + tt * normal[0]).astype(np.float32)
-    map_y = (origin_px[1] + ss * axis[1] + tt * normal[1]).astype(np.float32)
+    s_row, t_col = s_px[None, :], t_px[:, None]  # broadcast to (T, S) without meshgrid temporaries
+    map_x = (origin_px[0] + s_row * axis[0] + t_col * -axis[1]).astype(np.float32)
+    map_y = (origin_px[1] + s_row * axis[1] + t_col * axis[0]).astype(np.float32)
     out = cv2.remap(channel, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return np.asarray(out, dtype=np.float32)

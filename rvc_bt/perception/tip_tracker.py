@@ -205,9 +205,8 @@ class TipTracker:
             origin = origin + offset_px * normal
             axis = axis + slope * normal
             axis /= np.linalg.norm(axis)
-        strip = sample_strip(roi, origin, axis, self._s, np.array([-1.0, 0.0, 1.0], np.float32))
-        ridge = strip.mean(axis=0)
         wide = sample_strip(roi, origin, axis, self._s, self._t)
+        ridge = wide[s.half_width_px - 1:s.half_width_px + 2].mean(axis=0)  # the rows t = -1, 0, 1
         edge = np.concatenate([wide[:3], wide[-3:]], axis=0)
         background = np.median(edge, axis=0)
         # Pixel noise from neighbour differences along the strip: veins and shadow edges vary slowly there.
@@ -259,6 +258,9 @@ class TipTracker:
         grid = sample_strip(roi, origin, axis, cols, _FOLLOW_T_PX)  # (T, S)
         centre_row = int(np.argmin(np.abs(_FOLLOW_T_PX)))
         edges = np.median(np.concatenate([grid[:3], grid[-3:]], axis=0), axis=0)
+        ahead = int(math.ceil(straight_index + FOLLOW_MIN_GAIN_PX)) - start
+        if ahead >= cols.shape[0] or float((grid[:, ahead:] - edges[ahead:]).max()) < FOLLOW_SKIP_LEVEL * level:
+            return None  # nothing bright anywhere ahead of the straight crossing: no bow to follow
         window = int(round(FOLLOW_MAX_SHIFT_PX / FOLLOW_T_STEP_PX))
         columns: list[list[float]] = grid.T.tolist()  # plain floats: the trace is ~30 tiny scalar steps
         edge_of: list[float] = edges.tolist()
@@ -318,7 +320,10 @@ class TipTracker:
         sub = np.where(np.abs(denom) > 1e-6, 0.5 * (left - right) / np.where(denom == 0, 1, denom), 0.0)
         t_vals = r + np.clip(sub, -0.5, 0.5) - s.half_width_px
         s_vals = cols + 4 - s.back_px
-        slope, offset = np.polyfit(s_vals.astype(np.float64), t_vals.astype(np.float64), 1)
+        x, y = s_vals.astype(np.float64), t_vals.astype(np.float64)
+        xc = x - x.mean()
+        slope = float(xc @ (y - y.mean())) / max(float(xc @ xc), 1e-12)  # least-squares line, closed form
+        offset = float(y.mean()) - slope * float(x.mean())
         if not (math.isfinite(slope) and math.isfinite(offset)) or abs(offset) > s.half_width_px:
             return None
         return float(offset), float(slope)
@@ -355,6 +360,10 @@ FOLLOW_BACK_PX = 8  # start this many samples before the straight crossing, on t
 FOLLOW_AHEAD_PX = 30  # trace this far along the body axis
 FOLLOW_MAX_SHIFT_PX = 1.5  # the traced ridge moves at most this far sideways per column
 FOLLOW_MIN_GAIN_PX = 1.0  # a traced tip closer than this to the straight one keeps the straight one
+# Skip the trace when every pixel of the band ahead of the straight crossing (+ the minimum gain) stays
+# under this fraction of the ridge's height: the trace would end there and gain nothing (it is the
+# costliest step of a frame, and a straight needle is the common case).
+FOLLOW_SKIP_LEVEL = 0.4
 FOLLOW_T_STEP_PX = 0.5
 _FOLLOW_T_PX = np.arange(-14.0, 14.01, FOLLOW_T_STEP_PX, dtype=np.float32)
 
@@ -363,7 +372,7 @@ _COARSE_SHIFTS_PX = np.arange(-4.0, 4.01, 0.5)
 # Defocused (ridge wider than DEFOCUSED_WIDTH_PX), the faint taper makes the half crossing fall well short
 # of the tip (up to ~20 px at σ ≈ 5 px): the fit then looks further ahead.
 DEFOCUSED_WIDTH_PX = 8.0
-_DEFOCUSED_SHIFTS_PX = np.arange(-4.0, 12.01, 0.5)
+_DEFOCUSED_SHIFTS_PX = np.arange(-4.0, 12.01, 1.0)  # a blurred edge: smooth residual, 1 px steps, then fine
 _AHEAD_PX, _DEFOCUSED_AHEAD_PX = 13, 22
 _FINE_SHIFTS_PX = np.arange(-0.5, 0.51, 0.125)
 
@@ -446,22 +455,26 @@ def _fit_edge(height: NDArray[np.float32], crossing: float, defocused: bool = Fa
 
 
 def _edge_residuals(s: Array, y: Array, s0: Array, sigmas: Array) -> tuple[Array, Array]:
-    """Residual sum of squares and the coefficients (a, b, c) of the edge model for every (s0, σ) pair."""
+    """Residual sum of squares and the coefficients (a, b) of the edge model for every (s0, σ) pair.
+
+    The constant c is eliminated by centring (least squares with an intercept), which leaves a 2×2
+    system per pair, solved in closed form: the same fit as the 3×3 normal equations, ~2.5× faster.
+    """
     z = (s0[:, None, None] - s[None, None, :]) / sigmas[None, :, None]  # (K, S, N)
     phi = 0.5 * (1.0 + _erf(z * (1.0 / math.sqrt(2.0))))
     ramp = (s[None, None, :] - s0[:, None, None]) * phi
-    n = float(s.shape[0])
-    g00, g01, g02 = (phi * phi).sum(-1), (phi * ramp).sum(-1), phi.sum(-1)
-    g11, g12 = (ramp * ramp).sum(-1), ramp.sum(-1)
-    gram = np.empty(g00.shape + (3, 3))
-    gram[..., 0, 0], gram[..., 0, 1], gram[..., 0, 2] = g00, g01, g02
-    gram[..., 1, 0], gram[..., 1, 1], gram[..., 1, 2] = g01, g11, g12
-    gram[..., 2, 0], gram[..., 2, 1], gram[..., 2, 2] = g02, g12, n
-    gram += 1e-9 * np.eye(3)
-    rhs = np.stack([phi @ y, ramp @ y, np.full(g00.shape, y.sum())], axis=-1)
-    coef = np.linalg.solve(gram, rhs[..., None])[..., 0]
-    resid = float(y @ y) - np.sum(coef * rhs, axis=-1)
-    return resid, coef
+    yc = y - y.mean()
+    pc = phi - phi.mean(axis=-1, keepdims=True)
+    rc = ramp - ramp.mean(axis=-1, keepdims=True)
+    g00 = (pc * pc).sum(-1) + 1e-9
+    g01 = (pc * rc).sum(-1)
+    g11 = (rc * rc).sum(-1) + 1e-9
+    r0, r1 = pc @ yc, rc @ yc
+    det = g00 * g11 - g01 * g01
+    a = (r0 * g11 - r1 * g01) / det
+    b = (r1 * g00 - r0 * g01) / det
+    resid = float(yc @ yc) - (a * r0 + b * r1)
+    return resid, np.stack([a, b], axis=-1)
 
 
 def _erf(x: NDArray[np.float64]) -> NDArray[np.float64]:
