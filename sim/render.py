@@ -105,6 +105,14 @@ def _check_needle(needle: NeedleRenderState) -> None:
                          f"tip {needle.tip_radius_m} m")
 
 
+def _scene_key(needle: NeedleRenderState, offset: NDArray[np.float64]) -> tuple[object, ...]:
+    """Everything the frame before illumination and noise depends on, exactly (bytes of the floats)."""
+    return (np.asarray(needle.holder_m, np.float64).tobytes(), np.asarray(needle.elbow_m, np.float64).tobytes(),
+            np.asarray(needle.tip_m, np.float64).tobytes(), float(needle.shaft_radius_m),
+            float(needle.tip_radius_m), bool(needle.tip_in_lumen), needle.indentation, needle.tip_length_m,
+            int(needle.bow_side), offset.tobytes())
+
+
 class MicroscopeRenderer:
     """Renders frames of one scene; construct once per scene (~0.3 s), then `render` per frame."""
 
@@ -119,6 +127,10 @@ class MicroscopeRenderer:
         self._phases: dict[tuple[int, int], NDArray[np.uint8]] = {(0, 0): self._background}
         self._clip_lo = (-MARGIN_PX, -MARGIN_PX)
         self._clip_hi = (self.camera.width_px + MARGIN_PX, self.camera.height_px + MARGIN_PX)
+        # The last frame before illumination and noise, and the exact inputs it was drawn from: a needle
+        # held still (waiting, holding in the lumen) needs only the sensor passes on it.
+        self._scene_key: tuple[object, ...] | None = None
+        self._scene_frame: NDArray[np.uint8] | None = None
 
     # --- public -----------------------------------------------------------------------------------------
 
@@ -161,13 +173,17 @@ class MicroscopeRenderer:
         """Render one (H, W, 3) uint8 BGR frame of the needle over the (offset) retina."""
         offset = self._check_offset(retina_offset_m)
         _check_needle(needle)
-        frame = self.background(offset)
-        if needle.indentation is not None:
-            self._draw_indentation(frame, needle, offset)
-        self._draw_shadow(frame, needle, offset)
-        self._draw_needle(frame, needle)
+        key = _scene_key(needle, offset)
+        scene = self._scene_frame
+        if scene is None or key != self._scene_key:
+            scene = self.background(offset)
+            if needle.indentation is not None:
+                self._draw_indentation(scene, needle, offset)
+            self._draw_shadow(scene, needle, offset)
+            self._draw_needle(scene, needle)
+            self._scene_key, self._scene_frame = key, scene
         gain = illumination_gain(self.scene.appearance, frame_index)
-        cv2.multiply(frame, self._illumination, dst=frame, scale=gain / 255.0)
+        frame = np.asarray(cv2.multiply(scene, self._illumination, scale=gain / 255.0), np.uint8)
         self._noise.apply(frame, frame_index)
         return frame
 

@@ -10,7 +10,6 @@ current state seq; real time: a wall-clock loop at 60 Hz. See docs/sim.md for th
 from __future__ import annotations
 
 import os
-import queue
 import signal
 import threading
 import time
@@ -160,27 +159,75 @@ class SimConfig:
 
 
 class SimServer:
-    """The device process's main object: `run()` blocks until `stop()` (or SIGINT/SIGTERM via `main`)."""
+    """The device process's main object: `run()` blocks until `stop()` (or SIGINT/SIGTERM via `main`).
+
+    Lockstep steps run in the Zenoh thread that delivers the command (no hand-over to another thread: a
+    round trip costs two thread wake-ups less); e-stop and reset apply in their own callbacks. `_lock`
+    serializes all of them, and each step publishes its frame, truth and state before it lets go, so no
+    other thread can slip a message in between. The main thread only republishes while idle (and runs the
+    real-time loop).
+    """
 
     def __init__(self, config: SimConfig) -> None:
         self.config = config
         self.keys = Keys(config.transport.ns)
         self.clock: LockstepClock = RealtimeClock() if config.realtime else LockstepClock()
-        self._lock = threading.Lock()  # guards the rig between the loop and Zenoh callback threads
+        # Guards the rig, the clock and the publishers between the Zenoh callback threads and the main
+        # thread; held while publishing so a step's frame, truth and state go out together, in order.
+        self._lock = threading.Lock()
         self.rig = SimRig(config.seed, config.motion, config.render)
-        self._inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._stop = threading.Event()
+        self._serving = False  # set (under the lock) once step 0 is out; cleared before closing
         self.session: zenoh.Session | None = None
         self._closables: list[Any] = []
         self._last_frame: Frame | None = None
+        self._last_state: RobotState | None = None
+        self._last_publish_s = time.monotonic()
+        self._early: list[RobotCommand | EStop] = []  # what arrived before step 0 was out: applied after it
 
-    # -- Zenoh callbacks (other threads): hand over to the loop ------------------------------------------
+    # -- Zenoh callbacks (other threads) ----------------------------------------------------------------
 
     def _on_command(self, command: RobotCommand) -> None:
-        self._inbox.put(("command", command))
+        with self._lock:
+            if self._serving:
+                self._apply_command(command)
+            elif self._last_state is None:
+                self._early.append(command)
+
+    def _apply_command(self, command: RobotCommand) -> None:
+        """Lockstep: step once on the current step's command and publish; real time: queue it for the
+        next tick. Caller holds `_lock`."""
+        rig = self.rig
+        if self.config.realtime:
+            rig.robot.submit(command)  # acts from the next tick, with the same checks
+            return
+        if command.seq != rig.step_index:
+            rig.ignored_commands += 1  # stale, duplicate or from the future: not this step's
+            return
+        if rig.robot.is_foreign(command):
+            rig.robot.submit(command)  # rejected, counted and logged by the robot; never steps the rig
+            return
+        rig.robot.submit(command)
+        now = self.clock.now_s()
+        self.clock.advance()
+        self._publish(rig.step(now, self.clock.now_s(), self.clock.frame_due()))
 
     def _on_estop(self, estop: EStop) -> None:
-        self._inbox.put(("estop", estop))
+        with self._lock:
+            if self._serving:
+                self._apply_estop(estop)
+            elif self._last_state is None:
+                self._early.append(estop)
+
+    def _apply_estop(self, estop: EStop) -> None:
+        """Latch or release at once and re-publish the state (same seq, new mode). Caller holds `_lock`."""
+        assert self._last_state is not None
+        self.rig.robot.set_estop(estop.engaged)
+        state = self.rig.state(self._last_state.stamp_s)
+        _log.warning("e-stop", engaged=estop.engaged, source=estop.source)
+        self._pub_state.put(state)
+        self._last_state = state
+        self._last_publish_s = time.monotonic()
 
     def _status(self) -> dict[str, Any]:
         rig = self.rig
@@ -206,17 +253,23 @@ class SimServer:
             seed = request.data.get("seed", self.rig.seed)
             if not isinstance(seed, int) or isinstance(seed, bool):
                 raise UsageError(f"sim_control reset: 'seed' must be an integer, got {seed!r}")
-            done = threading.Event()
-            self._inbox.put(("reset", (seed, done)))
-            if not done.wait(30.0):
-                raise TimeoutError("sim_control reset: the simulation loop did not reset within 30 s")
+            rig = SimRig(seed, self.config.motion, self.config.render)  # ~0.3 s: built outside the lock
             with self._lock:
-                return JsonMessage(kind="sim_control", data=self._status())
+                if not self._serving:
+                    raise UsageError("sim_control reset: the simulator is shutting down")
+                self._last_frame = None
+                self.rig = rig
+                self.clock.reset()
+                self._publish(rig.initial(self.clock.now_s()))
+                status = self._status()
+            _log.info("reset", seed=seed)
+            return JsonMessage(kind="sim_control", data=status)
         raise UsageError(f"sim_control: unknown op {op!r} (expected 'status', 'scene' or 'reset')")
 
     # -- publishing -------------------------------------------------------------------------------------
 
     def _publish(self, out: StepOutput) -> None:
+        """Frame, truth, state, in that order. Caller holds `_lock`."""
         if out.frame is not None:
             self._pub_frame.put(out.frame)
             self._last_frame = out.frame
@@ -250,6 +303,8 @@ class SimServer:
 
     def close(self) -> None:
         """Undeclare everything and close the session; safe to call twice."""
+        with self._lock:  # a callback in flight finishes its step first; later ones see _serving False
+            self._serving = False
         for item in reversed(self._closables):
             try:
                 item.close()
@@ -263,17 +318,22 @@ class SimServer:
     def stop(self) -> None:
         """Ask `run` to return (thread- and signal-safe)."""
         self._stop.set()
-        self._inbox.put(("wake", None))
 
     # -- the loop ---------------------------------------------------------------------------------------
 
     def run(self) -> None:
-        """Open the session, publish step 0, then step until stopped; always closes the session."""
+        """Open the session, publish step 0, then serve until stopped; always closes the session."""
         try:
             self._open()
             with self._lock:
-                out = self.rig.initial(self.clock.now_s())
-            self._publish(out)
+                self._publish(self.rig.initial(self.clock.now_s()))
+                self._serving = True
+                early, self._early = self._early, []
+                for item in early:
+                    if isinstance(item, EStop):
+                        self._apply_estop(item)
+                    else:
+                        self._apply_command(item)
             # One line on stdout that scripts and tests wait for (logs go to stderr).
             print(f"rvc-bt sim ready ns={self.keys.ns} seed={self.config.seed} "
                   f"realtime={self.config.realtime}", flush=True)
@@ -287,76 +347,34 @@ class SimServer:
             self.close()
             _log.info("simulator down")
 
-    def _handle(self, kind: str, item: Any) -> RobotCommand | None:
-        """Apply an inbox item that is not a step; return a command for the caller to consider."""
-        if kind == "command":
-            return item
-        if kind == "estop":
-            with self._lock:
-                self.rig.robot.set_estop(item.engaged)
-                state = self.rig.state(self._last_state.stamp_s)
-            _log.warning("e-stop", engaged=item.engaged, source=item.source)
-            self._pub_state.put(state)
-            self._last_state = state
-        elif kind == "reset":
-            seed, done = item
-            with self._lock:
-                self._last_frame = None
-                self.rig = SimRig(seed, self.config.motion, self.config.render)
-                self.clock.reset()
-                out = self.rig.initial(self.clock.now_s())
-            _log.info("reset", seed=seed)
-            self._publish(out)
-            done.set()
-        return None
-
     def _run_lockstep(self) -> None:
-        while not self._stop.is_set():
-            wait = REPUBLISH_PERIOD_S - (time.monotonic() - self._last_publish_s)
-            try:
-                kind, item = self._inbox.get(timeout=max(wait, 0.0))
-            except queue.Empty:  # idle: repeat the current frame and state for late joiners (same seqs)
-                if self._last_frame is not None:
-                    self._pub_frame.put(self._last_frame)
-                self._pub_state.put(self._last_state)
-                self._last_publish_s = time.monotonic()
-                continue
-            command = self._handle(kind, item)
-            if command is None:
-                continue
+        """Steps happen in `_on_command`; here, only repeat the current frame and state while idle."""
+        while True:
             with self._lock:
-                rig = self.rig
-                if command.seq != rig.step_index:
-                    rig.ignored_commands += 1  # stale, duplicate or from the future: not this step's
-                    continue
-                if rig.robot.is_foreign(command):
-                    rig.robot.submit(command)  # rejected, counted and logged by the robot; never steps the rig
-                    continue
-                rig.robot.submit(command)
-                now = self.clock.now_s()
-                self.clock.advance()
-                out = rig.step(now, self.clock.now_s(), self.clock.frame_due())
-            self._publish(out)
+                wait = REPUBLISH_PERIOD_S - (time.monotonic() - self._last_publish_s)
+                if wait <= 0.0:
+                    self._republish()
+                    wait = REPUBLISH_PERIOD_S
+            if self._stop.wait(wait):
+                return
+
+    def _republish(self) -> None:
+        """Idle: repeat the current frame and state for late joiners (same seqs). Caller holds `_lock`."""
+        if self._last_frame is not None:
+            self._pub_frame.put(self._last_frame)
+        assert self._last_state is not None
+        self._pub_state.put(self._last_state)
+        self._last_publish_s = time.monotonic()
 
     def _run_realtime(self) -> None:
         clock = self.clock
         assert isinstance(clock, RealtimeClock)
         while not self._stop.is_set():
             clock.wait_next()
-            while True:
-                try:
-                    kind, item = self._inbox.get_nowait()
-                except queue.Empty:
-                    break
-                command = self._handle(kind, item)
-                if command is not None:
-                    with self._lock:
-                        self.rig.robot.submit(command)
             with self._lock:
                 now = clock.now_s()
                 clock.advance()
-                out = self.rig.step(now, clock.now_s(), clock.frame_due())
-            self._publish(out)
+                self._publish(self.rig.step(now, clock.now_s(), clock.frame_due()))
 
 
 class _Undeclare:

@@ -323,3 +323,20 @@ def test_stuck_tip_bows_the_tip_segment_sideways(renderer: MicroscopeRenderer, s
     assert np.abs(a - b)[v - 2:v + 3, u - 1:u + 2].sum() < 0.2 * np.abs(a)[v - 2:v + 3, u - 1:u + 2].sum() + 30
     unloaded = dataclasses.replace(needle_at(tip), tip_length_m=length)
     assert np.array_equal(renderer.render(unloaded, 4), renderer.render(needle_at(tip), 4))  # free: straight
+
+
+def test_a_still_needle_renders_as_if_drawn_afresh(scene: EyeScene) -> None:
+    """The renderer keeps the last frame before illumination and noise for a needle that has not moved:
+    the frames are byte-identical to ones drawn from scratch, and any change of input redraws."""
+    cached, fresh = MicroscopeRenderer(scene), MicroscopeRenderer(scene)
+    still = needle_at(tip_above_retina(scene, 0.2e-3, -0.1e-3, 5e-6))
+    moved = needle_at(tip_above_retina(scene, 0.2e-3, -0.1e-3, 6e-6))
+    dimpled = dataclasses.replace(still, indentation=(0, 0.2e-3, -0.1e-3, 3e-6))
+    offset = np.array([2e-6, 0.0, 0.0])
+    sequence = [(still, None), (still, None), (moved, None), (still, None), (still, offset), (dimpled, offset),
+                (dimpled, offset)]
+    for k, (state, off) in enumerate(sequence):
+        fresh.render(needle_at(TIP + FAR), 0)  # something else in between: `fresh` never reuses a frame
+        assert np.array_equal(cached.render(state, k, off), fresh.render(state, k, off)), k
+    a, b = cached.render(still, 1), cached.render(still, 1)
+    assert a is not b and np.array_equal(a, b)  # a new array each time: the caller may keep or draw on it

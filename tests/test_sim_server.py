@@ -59,13 +59,21 @@ def wait_truth_step(client: SimClient, step: int, timeout_s: float = 5.0) -> dic
     return next(t for t in client.truths if t["step"] == step)
 
 
-def scripted_run(seed: int, steps: int) -> tuple[list[str], list[str]]:
-    """Frames (digests) and truth (canonical JSON) of a short scripted descent with rendering."""
+def scripted_command(k: int) -> tuple[float, ...]:
+    return DOWN if k % 3 else (1e-3, 0.0, -0.5e-3, 0.0, 0.0)
+
+
+def scripted_run(seed: int, steps: int, chained: bool = False) -> tuple[list[str], list[str]]:
+    """Frames (digests) and truth (canonical JSON) of a short scripted descent with rendering; `chained`
+    drives it with `SimClient.run_script` (commands sent from the client's callbacks) instead of `step`."""
     sim = Sim("--seed", str(seed))
     try:
         client = sim.client
-        for k in range(steps):
-            client.step(DOWN if k % 3 else (1e-3, 0.0, -0.5e-3, 0.0, 0.0))
+        if chained:
+            assert client.run_script(scripted_command, steps).seq == steps
+        else:
+            for k in range(steps):
+                client.step(scripted_command(k))
         wait_truth_step(client, steps)
         assert wait_until(lambda: len(client.frame_digests) >= steps // 2 + 1, 5.0)
         truths = sorted(client.truths, key=lambda t: t["step"])
@@ -76,7 +84,7 @@ def scripted_run(seed: int, steps: int) -> tuple[list[str], list[str]]:
 
 def test_same_seed_gives_identical_frames_and_truth() -> None:
     frames_a, truth_a = scripted_run(seed=5, steps=12)
-    frames_b, truth_b = scripted_run(seed=5, steps=12)
+    frames_b, truth_b = scripted_run(seed=5, steps=12, chained=True)
     assert len(frames_a) == 7 and len(truth_a) == 12  # frames 0..6 (frame 0 repeated while idle); truth 1..12
     assert frames_a == frames_b
     assert truth_a == truth_b
@@ -187,6 +195,45 @@ def test_garbage_and_bad_commands_do_not_crash_it(physics_sim: Sim) -> None:
     assert physics_sim.proc.poll() is None
 
 
+def test_duplicate_and_stale_commands_never_step_it(physics_sim: Sim) -> None:
+    client = physics_sim.client
+    client.command(seq=0, stamp_s=0.0, dq=DOWN)
+    client.command(seq=0, stamp_s=0.0, dq=DOWN)  # a re-sent copy: the first one stepped, this one is stale
+    assert client.states.wait_for(lambda s: s.seq == 1, 5.0) is not None
+    assert wait_until(lambda: client.control("status")["ignored_commands"] == 1, 5.0)
+    assert client.step(DOWN).seq == 2
+    status = client.control("status")
+    assert status["step"] == 2 and status["ignored_commands"] == 1
+    assert [t["step"] for t in client.truths if t["step"] > 0] == [1, 2]  # one truth per step, in order
+
+
+def test_run_script_steps_once_per_state(physics_sim: Sim) -> None:
+    client = physics_sim.client
+    seqs: list[int] = []
+
+    def command(seq: int) -> tuple[float, ...]:
+        seqs.append(seq)
+        return DOWN
+
+    last = client.run_script(command, 30)
+    assert last.seq == 30 and last.dq[2] < 0 and seqs == list(range(30))
+    assert [t["step"] for t in client.truths if t["step"] > 0] == list(range(1, 31))
+    assert client.control("status")["ignored_commands"] == 0
+    assert client.run_script(lambda _seq: STILL, 3).seq == 33  # continues from the current state
+
+
+def test_estop_applies_while_it_waits_and_blocks_the_script(physics_sim: Sim) -> None:
+    client = physics_sim.client
+    client.run_script(lambda _seq: DOWN, 5)
+    client.estop(True)
+    state = client.states.wait_for(lambda s: s.mode == "estopped", 2.0)
+    assert state is not None and state.seq == 5 and state.dq == STILL  # the same step, re-published
+    q = state.q
+    state = client.run_script(lambda _seq: DOWN, 3)  # each command is rejected but still steps the rig
+    assert state.seq == 8 and state.mode == "estopped" and state.q == q
+    assert state.rejected_commands >= 3
+
+
 def test_reset_gives_a_new_eye_at_home(physics_sim: Sim) -> None:
     client = physics_sim.client
     move_down(client, 5)
@@ -195,6 +242,9 @@ def test_reset_gives_a_new_eye_at_home(physics_sim: Sim) -> None:
     state = client.states.wait_for(lambda s: s.seq == 0, 5.0)
     assert state is not None and state.q == STILL
     assert client.control("scene", n=1)["seed"] == 11
+    assert client.step(DOWN).seq == 1
+    assert client.control("reset")["step"] == 0  # again, same seed: a second reset works as well
+    assert client.states.wait_for(lambda s: s.seq == 0, 5.0) is not None
     assert client.step(DOWN).seq == 1
 
 

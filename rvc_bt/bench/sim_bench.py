@@ -11,7 +11,8 @@ import hashlib
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -34,6 +35,17 @@ def frame_digest(frame: Frame) -> str:
     return h.hexdigest()
 
 
+@dataclass
+class _Chain:
+    """A scripted lockstep run in progress (`SimClient.run_script`)."""
+
+    dq_for: Callable[[int], Sequence[float]]
+    start_seq: int
+    next_seq: int  # the state seq the next command answers
+    end_seq: int  # the state seq that ends the run
+    done: threading.Event = field(default_factory=threading.Event)
+
+
 class SimClient:
     """A lockstep client of the simulator: one `step(dq)` per control step; close() always.
 
@@ -54,7 +66,8 @@ class SimClient:
         self._keep_frames = keep_frames
         self._digest_frames = digest_frames
         self.frame_count = 0
-        self.states = TypedSubscriber(self.session, self.keys.robot_state, RobotState)
+        self._chain: _Chain | None = None
+        self.states = TypedSubscriber(self.session, self.keys.robot_state, RobotState, self._on_state)
         self.frame_sub = TypedSubscriber(self.session, self.keys.frame, Frame, self._on_frame)
         self.truth_sub = TypedSubscriber(self.session, self.keys.sim_truth, JsonMessage, self._on_truth)
         self.commands = TypedPublisher(self.session, self.keys.robot_command, express=True)
@@ -79,6 +92,30 @@ class SimClient:
             with self._truth_arrived:
                 self.truths.append(truth.data)
                 self._truth_arrived.notify_all()
+            self._advance_chain()
+
+    def _on_state(self, _state: RobotState) -> None:
+        self._advance_chain()
+
+    def _advance_chain(self) -> None:
+        """`run_script`: once the state and truth of the step the chain waits for are both in, send the
+        next command from this (Zenoh) thread, with no hand-over to another thread."""
+        chain = self._chain
+        if chain is None:
+            return
+        state = self.states.latest()
+        with self._lock:
+            if chain.done.is_set() or state is None or state.seq != chain.next_seq:
+                return
+            if chain.next_seq > chain.start_seq and (  # the starting state's truth may predate this client
+                    not self.truths or int(self.truths[-1].get("step", -1)) < chain.next_seq):
+                return
+            seq = chain.next_seq
+            chain.next_seq += 1
+            if seq == chain.end_seq:
+                chain.done.set()
+                return
+        self.command(seq, state.stamp_s, chain.dq_for(seq))
 
     def wait_truth(self, step: int, timeout_s: float) -> bool:
         """Block until the truth record of `step` (or a later one) has arrived; False on timeout."""
@@ -122,6 +159,28 @@ class SimClient:
             raise DeviceError(f"simulator: no truth record for step {target} within {timeout_s} s")
         return nxt
 
+    def run_script(self, dq_for: Callable[[int], Sequence[float]], steps: int, timeout_s: float = 60.0) -> RobotState:
+        """Lockstep for `steps` steps, `dq_for(seq)` the command for state `seq`; blocks until the last state.
+
+        Like `steps` calls of `step`, but each command goes out from the Zenoh callback that completes the
+        previous step (its state and truth both in) instead of waking this thread for each step.
+        """
+        start = self.states.latest()
+        if start is None:
+            start = self.wait_ready(timeout_s)
+        chain = _Chain(dq_for=dq_for, start_seq=start.seq, next_seq=start.seq, end_seq=start.seq + steps)
+        self._chain = chain
+        try:
+            self._advance_chain()  # the first command (the current state and truth are already in)
+            if not chain.done.wait(timeout_s):
+                raise DeviceError(f"simulator: lockstep script stalled at state seq {chain.next_seq} "
+                                  f"(started at {start.seq}, {steps} steps) within {timeout_s} s")
+        finally:
+            self._chain = None
+        last = self.states.latest()
+        assert last is not None
+        return last
+
     def estop(self, engaged: bool) -> None:
         """Engage or release the e-stop."""
         self.estops.put(EStop(engaged=engaged, source="sim-client", stamp_s=time.time()))
@@ -152,8 +211,7 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
         hold = [0.0] * 5
         frames_before = client.frame_count
         start = time.perf_counter()
-        for k in range(steps):
-            client.step(descent if k < steps // 2 else hold)
+        client.run_script(lambda seq: descent if seq < steps // 2 else hold, steps)
         wall = time.perf_counter() - start
         frames = client.frame_count - frames_before
         sim_s = steps * CONTROL_PERIOD_S
