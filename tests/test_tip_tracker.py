@@ -177,3 +177,40 @@ def test_edge_fit_residuals_match_a_direct_least_squares_fit() -> None:
             best, rss, *_ = np.linalg.lstsq(design, y, rcond=None)
             assert coef[k, j] == pytest.approx(best[:2], rel=1e-6, abs=1e-6)
             assert resid[k, j] == pytest.approx(float(rss[0]), rel=1e-6)
+
+
+def _poses_over_veins(seed: int) -> list[NeedleRenderState]:
+    """The needle at navigation height (0.25 mm) with its tip on, beside and across the edges of veins."""
+    scene = make_scene(seed)
+    holder, elbow, tip = NeedleRobotSpec().home_points_m()
+    poses = []
+    for vein in scene.veins[:4]:
+        c = vein.centreline_m
+        for idx in np.linspace(2, len(c) - 3, 4).astype(int):
+            d = c[idx + 1] - c[idx - 1]
+            normal = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+            for off in (-1.2, -0.6, 0.0, 0.6, 1.2):
+                xy = c[idx] + off * vein.radius_m[idx] * normal
+                shift = np.array([xy[0], xy[1], 0.25e-3]) - tip
+                poses.append(NeedleRenderState(holder_m=holder + shift, elbow_m=elbow + shift, tip_m=tip + shift))
+    return poses
+
+
+@pytest.mark.parametrize("seed", [40143, 901])
+def test_a_vein_edge_under_the_tip_does_not_pull_the_estimate(seed: int) -> None:
+    """Eyes where the blue channel put the tip up to 5.75 px short (a vein edge under the faint taper):
+    the vein-nulled channel keeps every pose within 2 px (a bench trial landed 20 µm off this way)."""
+    r = MicroscopeRenderer(make_scene(seed))
+    errors = []
+    for k, needle in enumerate(_poses_over_veins(seed)):
+        u, v = _true_px(r, needle)
+        if not (60 < u < 580 and 60 < v < 420):
+            continue
+        tracker, image = TipTracker(), r.render(needle, k)
+        for _ in range(3):
+            estimate = tracker.update(image, TipPrior((u + 1.0, v - 0.5)))
+        assert estimate.uv_px is not None, (seed, k)
+        errors.append(math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v))
+    assert len(errors) >= 20
+    assert max(errors) <= 2.0, sorted(errors)[-5:]
+    assert float(np.percentile(errors, 95)) <= 0.9, sorted(errors)[-5:]

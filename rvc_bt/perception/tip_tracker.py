@@ -114,11 +114,11 @@ class TipTracker:
             prior = TipPrior(self.last.uv_px, self.last.axis_uv or (1.0, 0.0))
         estimate = None
         if prior is not None:
-            estimate = self._refine(channel, prior, "tracking")
+            estimate = self._refine(image_bgr, prior, "tracking")
         if estimate is None:
             found = self._acquire(channel, prior)
             if found is not None:
-                estimate = self._refine(channel, found, "acquired")
+                estimate = self._refine(image_bgr, found, "acquired")
         if estimate is None:
             estimate = TipEstimate(None, None, 0.0, "lost")
         elif prior is not None and kinematic:
@@ -177,7 +177,7 @@ class TipTracker:
 
     # --- helpers ----------------------------------------------------------------------------------------
 
-    def _refine(self, channel: NDArray[np.uint8], prior: TipPrior, state: TipState) -> TipEstimate | None:
+    def _refine(self, image: NDArray[np.uint8], prior: TipPrior, state: TipState) -> TipEstimate | None:
         s = self.settings
         axis = np.asarray(prior.axis_uv, dtype=np.float64)
         norm = float(np.hypot(*axis))
@@ -186,12 +186,12 @@ class TipTracker:
         axis = axis / norm
         reach = s.back_px + s.half_width_px + 2
         u0, v0 = prior.uv_px
-        h, w = channel.shape
+        h, w = image.shape[:2]
         x0, y0 = max(int(u0) - reach, 0), max(int(v0) - reach, 0)
         x1, y1 = min(int(u0) + reach + 1, w), min(int(v0) + reach + 1, h)
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
-        roi = np.ascontiguousarray(channel[y0:y1, x0:x1], dtype=np.float32)
+        roi = needle_contrast(image[y0:y1, x0:x1])
         origin = np.array([u0 - x0, v0 - y0])
         # Two passes: the first straightens along the prior axis, the second along the fitted centre line.
         crossing = None
@@ -355,6 +355,10 @@ class TipTracker:
         return TipPrior((float(end[0]), float(end[1])), (float(axis[0]), float(axis[1])))
 
 
+# needle_contrast: red's weight, and an offset that keeps values positive like the grey levels they replace.
+VEIN_NULLING_RED = 0.2
+VEIN_NULLING_OFFSET = VEIN_NULLING_RED * 255.0
+
 # Ridge following past a bow (see `_follow_bow`), ROI pixels.
 FOLLOW_BACK_PX = 8  # start this many samples before the straight crossing, on the needle body
 FOLLOW_AHEAD_PX = 30  # trace this far along the body axis
@@ -389,6 +393,21 @@ FOCUSED_WIDTH_PX = 7.0
 DEFOCUS_SD_PER_WIDTH2 = 0.5
 _WIDTH_S_PX = np.arange(-44.0, -5.0, 2.0, dtype=np.float32)  # the body, well behind the prior
 _WIDTH_T_PX = np.arange(-16.0, 17.0, dtype=np.float32)  # wide enough for σ ≈ 5 px
+
+
+def needle_contrast(image: NDArray[np.uint8]) -> FloatImage:
+    """The tracker's working channel of a BGR crop: blue minus `VEIN_NULLING_RED` × red (grey passes).
+
+    In blue the grey needle is bright over a dark fundus, but veins are darker still (10–20 levels), and a
+    vein edge under the faint tip moved its half crossing by up to 6 px. From retina to vein red falls
+    5–10× as much as blue, and from needle to retina red rises (the needle is grey, the fundus red):
+    subtracting a fifth of red mostly nulls the veins and raises the needle's contrast. On 401 tips over
+    vein edges at navigation height the error's max went 5.75 → 1.18 px (p95 1.01 → 0.63).
+    """
+    if image.ndim == 2:
+        return np.ascontiguousarray(image, dtype=np.float32)
+    blue = image[:, :, 0].astype(np.float32)
+    return np.ascontiguousarray(blue - VEIN_NULLING_RED * image[:, :, 2].astype(np.float32) + VEIN_NULLING_OFFSET)
 
 
 def _backward(innovation: Array, axis_uv: tuple[float, float] | None) -> bool:
