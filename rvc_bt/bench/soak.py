@@ -60,16 +60,15 @@ def soak(trials: int, seed: int, tree: Path, *, out_dir: Path | None = None,
     Raises:
         UsageError: trials < 1 or the tree does not load.
     """
+    from rvc_bt.bench.trial_worker import run_seed
     from rvc_bt.devices.shared_sim import SharedSimulator
     from rvc_bt.errors import UsageError
-    from rvc_bt.executive.session import TrialOptions, run_trial
-    from rvc_bt.recording.attach import RecordingAttachment
     from rvc_bt.recording.reader import read_recording
     from rvc_bt.tree.load import load_tree
 
     if trials < 1:
         raise UsageError(f"soak: trials must be >= 1, got {trials}")
-    loaded = load_tree(tree)
+    load_tree(tree)  # a tree that does not load fails here, before any trial
     tmp = tempfile.TemporaryDirectory(prefix="rvc-soak-") if out_dir is None else None
     folder = Path(tmp.name) if tmp is not None else Path(out_dir)  # type: ignore[arg-type]
     folder.mkdir(parents=True, exist_ok=True)
@@ -86,26 +85,19 @@ def soak(trials: int, seed: int, tree: Path, *, out_dir: Path | None = None,
     try:
         for i in range(trials):
             trial_seed = seed + i
-            path = folder / f"soak_{i:03d}_seed{trial_seed}.mcap"
-            attachment = RecordingAttachment(path, {"seed": trial_seed, "tree": str(tree), "soak_index": i})
-            summary: dict[str, Any] | None = None
-            try:
-                result = run_trial(TrialOptions(tree=load_tree(tree) if i else loaded, seed=trial_seed,
-                                                attach=attachment, max_duration_s=max_duration_s,
-                                                shared=shared))
-                m = result.metrics
-                summary = {"status": result.outcome.status, "reason": result.outcome.reason}
-                double += bool(m.get("double_puncture"))
-                damage += bool(m.get("tissue_damage"))
-                if result.outcome.success and not m.get("double_puncture") and not m.get("tissue_damage"):
-                    successes += 1
-                else:
-                    failures.append({"seed": trial_seed, **summary})
-            except Exception as exc:  # a soak reports a crashed trial and goes on to the next
-                errors.append({"seed": trial_seed, "error": f"{type(exc).__name__}: {exc}"})
-                _log.error("soak trial raised", seed=trial_seed, error=repr(exc))
-            finally:
-                attachment.close(summary)
+            # The same trial as `bench trials` and `rvc-bt run`: run_trial, recorded, judged by trial_summary.
+            summary = run_seed(trial_seed, tree, folder, shared, True, max_duration_s,
+                               labels={"bench": "soak", "soak_index": i})
+            if summary["status"] == "crashed":
+                errors.append({"seed": trial_seed, "error": summary["reason"]})
+                _log.error("soak trial raised", seed=trial_seed, error=summary["reason"])
+            elif summary["outcome"] == "success":
+                successes += 1
+            else:
+                failures.append({"seed": trial_seed, "status": summary["status"], "reason": summary["reason"]})
+            double += bool(summary.get("double_puncture"))
+            damage += bool(summary.get("tissue_damage"))
+            path = Path(summary["recording"])
             try:
                 rec = read_recording(path)
                 if rec.count("/rvc/robot/state") > 0:

@@ -20,15 +20,19 @@ RESULT_PREFIX = "RESULT "
 
 
 def run_seed(seed: int, tree_path: Path, out_dir: Path, shared: Any, record: bool,
-             max_duration_s: float) -> dict[str, Any]:
-    """One trial on `seed` against the kept simulator; its summary (a failure record if it raised)."""
+             max_duration_s: float, labels: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One trial on `seed` against the kept simulator; its summary (a failure record if it raised).
+
+    `labels` go into the recording's metadata beside the seed and the tree (default: bench "trials").
+    """
     from rvc_bt.evaluation.trial_summary import trial_summary
     from rvc_bt.executive.session import TrialOptions, run_trial
     from rvc_bt.recording.attach import RecordingAttachment
     from rvc_bt.tree.load import load_tree
 
     recording = out_dir / f"trial_{seed}.mcap" if record else None
-    attachment = (RecordingAttachment(recording, {"seed": seed, "tree": str(tree_path), "bench": "trials"})
+    metadata = {"seed": seed, "tree": str(tree_path), **(labels if labels is not None else {"bench": "trials"})}
+    attachment = (RecordingAttachment(recording, metadata)
                   if recording is not None else None)
     summary: dict[str, Any] | None = None
     try:
