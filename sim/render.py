@@ -105,6 +105,10 @@ def _check_needle(needle: NeedleRenderState) -> None:
                          f"tip {needle.tip_radius_m} m")
 
 
+# (a, b, r_a, r_b, tipdist_a, tipdist_b): one straight world piece of the needle (MicroscopeRenderer._needle_chain)
+_ChainPiece = tuple[NDArray[np.float64], NDArray[np.float64], float, float, float, float]
+
+
 def _scene_key(needle: NeedleRenderState, offset: NDArray[np.float64]) -> tuple[object, ...]:
     """Everything the frame before illumination and noise depends on, exactly (bytes of the floats)."""
     return (np.asarray(needle.holder_m, np.float64).tobytes(), np.asarray(needle.elbow_m, np.float64).tobytes(),
@@ -179,8 +183,9 @@ class MicroscopeRenderer:
             scene = self.background(offset)
             if needle.indentation is not None:
                 self._draw_indentation(scene, needle, offset)
-            self._draw_shadow(scene, needle, offset)
-            self._draw_needle(scene, needle)
+            chain = self._needle_chain(needle)  # shared by the shadow and the needle
+            self._draw_shadow(scene, chain, offset)
+            self._draw_needle(scene, chain, needle.tip_in_lumen)
             self._scene_key, self._scene_frame = key, scene
         gain = illumination_gain(self.scene.appearance, frame_index)
         frame = np.asarray(cv2.multiply(scene, self._illumination, scale=gain / 255.0), np.uint8)
@@ -209,8 +214,7 @@ class MicroscopeRenderer:
         return np.asarray(self.scene.eye.retina_height_m(xy_m[:, 0] - offset[0], xy_m[:, 1] - offset[1])
                           + offset[2], np.float64)
 
-    def _needle_chain(self, needle: NeedleRenderState) -> list[tuple[NDArray[np.float64], NDArray[np.float64],
-                                                                    float, float, float, float]]:
+    def _needle_chain(self, needle: NeedleRenderState) -> list[_ChainPiece]:
         """(a, b, r_a, r_b, tipdist_a, tipdist_b) world pieces: the shaft clipped to the view, then the tip."""
         holder = np.asarray(needle.holder_m, np.float64)
         elbow = np.asarray(needle.elbow_m, np.float64)
@@ -237,11 +241,11 @@ class MicroscopeRenderer:
             left -= seg[i]
         return chain
 
-    def _draw_needle(self, frame: NDArray[np.uint8], needle: NeedleRenderState) -> None:
+    def _draw_needle(self, frame: NDArray[np.uint8], chain: list[_ChainPiece], in_lumen: bool) -> None:
         cam = self.camera
         s = cam.px_per_m
         pieces = []
-        for a, b, ra, rb, da, db in self._needle_chain(needle):
+        for a, b, ra, rb, da, db in chain:
             pa, pb = cam.project(a), cam.project(b)
             axis = b - a
             # A steep cylinder sends less of the coaxial light back into the objective: darker shaft.
@@ -251,7 +255,6 @@ class MicroscopeRenderer:
         law = BlurLaw(cam.base_sigma_px, cam.defocus_sigma_px_per_mm * 1e3, cam.focal_plane_z_m,
                       cam.depth_of_field_m / 2.0, cam.max_defocus_sigma_px)
         brightness = self.scene.appearance.needle_brightness
-        in_lumen = needle.tip_in_lumen
 
         def shade(ras: TubeRaster) -> NDArray[np.float32]:
             lat = ras.lateral
@@ -273,13 +276,13 @@ class MicroscopeRenderer:
         if rendered is not None:
             self._composite(frame, *rendered, over=True)
 
-    def _draw_shadow(self, frame: NDArray[np.uint8], needle: NeedleRenderState,
+    def _draw_shadow(self, frame: NDArray[np.uint8], chain: list[_ChainPiece],
                      offset: NDArray[np.float64]) -> None:
         look, cam = self.scene.appearance, self.camera
         s = cam.px_per_m
         light = np.asarray(look.light_offset_per_height, np.float64)
         pieces = []
-        for a, b, ra, rb, _, db in self._needle_chain(needle):
+        for a, b, ra, rb, _, db in chain:
             n_sub = SHAFT_SHADOW_PIECES if db > 0.0 else 1
             ts = np.linspace(0.0, 1.0, n_sub + 1)
             pts = a[None, :] + ts[:, None] * (b - a)[None, :]

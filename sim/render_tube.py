@@ -163,6 +163,8 @@ def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_p
     Each piece is evaluated only within `reach_px` of its surface; pixels farther from every piece get
     the largest q of all pieces (they only matter as blur halos, which are empty that far out).
     """
+    # In-place ufuncs with out= throughout: these ROIs are small, so temporaries and np.clip's Python
+    # wrapper cost more than the arithmetic. (Same operations in the same order: byte-identical results.)
     best_sd = np.full((h, w), np.inf, np.float32)
     coverage = np.zeros((h, w), np.float32)
     lateral = np.zeros((h, w), np.float32)
@@ -170,8 +172,12 @@ def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_p
     aux = np.zeros((h, w), np.float32)
     tone = np.zeros((h, w), np.float32)
     first = True
+    grow = reach_px + 1.0
     for pc in pieces:
-        bx0, by0, bx1, by1 = pieces_bbox([pc], reach_px + 1.0)
+        bx0 = min(pc.p0[0] - pc.r0, pc.p1[0] - pc.r1, pc.p0[0] + pc.r0, pc.p1[0] + pc.r1) - grow
+        bx1 = max(pc.p0[0] - pc.r0, pc.p1[0] - pc.r1, pc.p0[0] + pc.r0, pc.p1[0] + pc.r1) + grow
+        by0 = min(pc.p0[1] - pc.r0, pc.p1[1] - pc.r1, pc.p0[1] + pc.r0, pc.p1[1] + pc.r1) - grow
+        by1 = max(pc.p0[1] - pc.r0, pc.p1[1] - pc.r1, pc.p0[1] + pc.r0, pc.p1[1] + pc.r1) + grow
         cx0, cy0 = max(math.floor(bx0) - x0, 0), max(math.floor(by0) - y0, 0)
         cx1, cy1 = min(math.ceil(bx1) - x0 + 1, w), min(math.ceil(by1) - y0 + 1, h)
         if cx1 <= cx0 or cy1 <= cy0:
@@ -185,34 +191,58 @@ def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_p
         ax, ay = gx - np.float32(pc.p0[0]), gy - np.float32(pc.p0[1])
         along = ax * np.float32(ux) + ay * np.float32(uy)
         lat = ax * np.float32(-uy) + ay * np.float32(ux)
-        t = np.clip(along * np.float32(1.0 / length), 0.0, 1.0)
-        r = np.float32(pc.r0) + t * np.float32(pc.r1 - pc.r0)
+        t = along * np.float32(1.0 / length)
+        np.maximum(t, 0.0, out=t)
+        np.minimum(t, 1.0, out=t)
+        r = t * np.float32(pc.r1 - pc.r0)
+        r += np.float32(pc.r0)
         # Distance to the axis, or to a capped end beyond it; an uncapped end is cut flat by end_cov.
-        lo = 0.0 if pc.cap0 else -math.inf
-        hi = length if pc.cap1 else math.inf
-        excess = along - np.clip(along, lo, hi)
-        dist = np.sqrt(lat * lat + excess * excess)
-        cov = np.clip(r - dist + 0.5, 0.0, 1.0)
+        if pc.cap0 or pc.cap1:
+            clipped = np.maximum(along, 0.0) if pc.cap0 else along.copy()
+            if pc.cap1:
+                np.minimum(clipped, length, out=clipped)
+            excess = np.subtract(along, clipped, out=clipped)
+            dist = lat * lat
+            dist += np.multiply(excess, excess, out=excess)
+        else:
+            dist = lat * lat  # no caps: no excess (lat² + 0 is lat²)
+        np.sqrt(dist, out=dist)
+        cov = r - dist
+        cov += 0.5
+        np.maximum(cov, 0.0, out=cov)
+        np.minimum(cov, 1.0, out=cov)
         if not pc.cap0:
-            cov *= np.clip(along + 0.5, 0.0, 1.0)
+            end = along + 0.5
+            np.maximum(end, 0.0, out=end)
+            np.minimum(end, 1.0, out=end)
+            cov *= end
         if not pc.cap1:
-            cov *= np.clip(np.float32(length + 0.5) - along, 0.0, 1.0)
-        sd = dist - r
+            end = np.float32(length + 0.5) - along
+            np.maximum(end, 0.0, out=end)
+            np.minimum(end, 1.0, out=end)
+            cov *= end
+        sd = np.subtract(dist, r, out=dist)
+        lat_n = np.maximum(r, 0.5)
+        np.divide(lat, lat_n, out=lat_n)
+        np.maximum(lat_n, -1.0, out=lat_n)
+        np.minimum(lat_n, 1.0, out=lat_n)
+        q_t = t * np.float32(pc.q1 - pc.q0)
+        q_t += np.float32(pc.q0)
+        aux_t = np.multiply(t, np.float32(pc.aux1 - pc.aux0), out=t)
+        aux_t += np.float32(pc.aux0)
         if first:  # nothing drawn yet: no nearest-piece contest
             first = False
-            best_sd[sl], coverage[sl] = sd, cov
-            lateral[sl] = np.clip(lat / np.maximum(r, 0.5), -1.0, 1.0)
-            q[sl] = np.float32(pc.q0) + t * np.float32(pc.q1 - pc.q0)
-            aux[sl] = np.float32(pc.aux0) + t * np.float32(pc.aux1 - pc.aux0)
+            best_sd[sl], coverage[sl], lateral[sl], q[sl], aux[sl] = sd, cov, lat_n, q_t, aux_t
             tone[sl] = np.float32(pc.tone)
             continue
         win = sd < best_sd[sl]
-        best_sd[sl] = np.where(win, sd, best_sd[sl])
-        lateral[sl] = np.where(win, np.clip(lat / np.maximum(r, 0.5), -1.0, 1.0), lateral[sl])
-        q[sl] = np.where(win, np.float32(pc.q0) + t * np.float32(pc.q1 - pc.q0), q[sl])
-        aux[sl] = np.where(win, np.float32(pc.aux0) + t * np.float32(pc.aux1 - pc.aux0), aux[sl])
-        tone[sl] = np.where(win, np.float32(pc.tone), tone[sl])
-        coverage[sl] = np.maximum(coverage[sl], cov)
+        np.copyto(best_sd[sl], sd, where=win)
+        np.copyto(lateral[sl], lat_n, where=win)
+        np.copyto(q[sl], q_t, where=win)
+        np.copyto(aux[sl], aux_t, where=win)
+        np.copyto(tone[sl], np.float32(pc.tone), where=win)
+        cov_view = coverage[sl]
+        np.maximum(cov_view, cov, out=cov_view)
     return TubeRaster(coverage, lateral, q, aux, tone, best_sd)
 
 
@@ -243,11 +273,17 @@ def _level_coordinate(sigma_px: F32) -> F32:
 
 def blur_variable(layer: F32, sigma_px: F32) -> F32:
     """Blur a (h, w, c) layer so each pixel sees about its own sigma."""
-    level = np.clip(_level_coordinate(sigma_px), 0.0, len(STACK_SIGMAS_PX) - 1.0)
+    level = _level_coordinate(sigma_px)
+    np.maximum(level, 0.0, out=level)  # in place: np.clip's wrapper costs more than these small arrays
+    np.minimum(level, len(STACK_SIGMAS_PX) - 1.0, out=level)
     lo, hi = math.floor(float(level.min())), math.ceil(float(level.max()))
     out = np.zeros_like(layer)
     for k in range(lo, hi + 1):
-        weight = np.clip(1.0 - np.abs(level - np.float32(k)), 0.0, 1.0)
+        weight = np.subtract(level, np.float32(k))
+        np.abs(weight, out=weight)
+        np.subtract(1.0, weight, out=weight)
+        np.maximum(weight, 0.0, out=weight)
+        np.minimum(weight, 1.0, out=weight)
         if not weight.any():
             continue
         out += _blur_uniform(layer, STACK_SIGMAS_PX[k]) * weight[..., None]
@@ -263,7 +299,10 @@ ROI_ALIGN = 2  # _blur_uniform pads odd sizes itself; even sizes avoid that copy
 
 def _sharp_weight(sigma_px: F32) -> F32:
     """Weight of the full-resolution band: 1 below FADE_PX[0], 0 above FADE_PX[1]."""
-    return np.clip((np.float32(FADE_PX[1]) - sigma_px) / np.float32(FADE_PX[1] - FADE_PX[0]), 0.0, 1.0)
+    weight = np.subtract(np.float32(FADE_PX[1]), sigma_px)
+    np.divide(weight, np.float32(FADE_PX[1] - FADE_PX[0]), out=weight)
+    np.maximum(weight, 0.0, out=weight)
+    return np.minimum(weight, 1.0, out=weight)
 
 
 def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
