@@ -373,6 +373,7 @@ _FOLLOW_T_PX = np.arange(-14.0, 14.01, FOLLOW_T_STEP_PX, dtype=np.float32)
 
 _SIGMAS_PX = np.array([0.5, 0.7, 0.9, 1.2, 1.5, 1.9, 2.4, 3.0, 3.7, 4.5, 5.5, 7.0])
 _COARSE_SHIFTS_PX = np.arange(-4.0, 4.01, 0.5)
+_COARSE_SIGMA_INDEX = np.array([0, 2, 4, 6, 8, 10, 11])  # every other σ for the coarse pass (smooth in σ)
 # Defocused (ridge wider than DEFOCUSED_WIDTH_PX), the faint taper makes the half crossing fall well short
 # of the tip (up to ~20 px at σ ≈ 5 px): the fit then looks further ahead.
 DEFOCUSED_WIDTH_PX = 8.0
@@ -454,12 +455,13 @@ def _fit_edge(height: NDArray[np.float32], crossing: float, defocused: bool = Fa
         return crossing, -1.0
     s = np.arange(lo, hi, dtype=np.float64)
     y = height[lo:hi].astype(np.float64)
-    resid, coef = _edge_residuals(s, y, crossing + coarse, _SIGMAS_PX)
+    resid, coef = _edge_residuals(s, y, crossing + coarse, _SIGMAS_PX[_COARSE_SIGMA_INDEX])
     k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
     if coef[k, j, 0] + coef[k, j, 1] * (s[0] - crossing - coarse[k]) <= 0:  # the ridge at the window's back
         return crossing, -1.0
     centre = crossing + float(coarse[k])
-    sigmas = _SIGMAS_PX[max(j - 1, 0):j + 2]
+    at = int(_COARSE_SIGMA_INDEX[j])  # the fine pass tries its neighbours on the full σ grid
+    sigmas = _SIGMAS_PX[max(at - 1, 0):at + 2]
     shifts = centre + _FINE_SHIFTS_PX
     resid, _ = _edge_residuals(s, y, shifts, sigmas)
     k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
