@@ -44,8 +44,11 @@ class PerceptionPipeline:
             if ctx.contact_detector.armed:
                 p.contact = ctx.contact_detector.update(frame.image)
             detector = ctx.puncture_detector
-            if detector is not None and ctx.shared.get("puncture_armed") and p.tip is not None and p.tip.uv_px:
-                reading = detector.update(frame.image, p.tip.uv_px)
+            if detector is not None and ctx.shared.get("puncture_armed"):
+                # Never blind while inserting: a frame that lost the tip (pressed into the wall, or the pop
+                # itself) is still read, around where the tracker expects the tip from the kinematics.
+                at = p.tip.uv_px if p.tip is not None and p.tip.uv_px else ctx.tracker.predict(prior)
+                reading = detector.update(frame.image, at)
                 p.puncture_probability = reading.probability
                 p.puncture_detected = reading.detected
         except Exception as exc:  # a detector fault must not crash the trial: conditions fail safe

@@ -99,6 +99,13 @@ class TipTracker:
         self._s = np.arange(-s.back_px, s.ahead_px + 1, dtype=np.float32)
         self._t = np.arange(-s.half_width_px, s.half_width_px + 1, dtype=np.float32)
 
+    def predict(self, prior: TipPrior) -> tuple[float, float]:
+        """Where the tip is expected given the kinematic prior: the prior plus the filtered offset (the
+        prior alone before any offset is known). For consumers that must look when a frame lost the tip."""
+        if self._offset is None or not np.all(np.isfinite(self._offset)):
+            return prior.uv_px
+        return (prior.uv_px[0] + float(self._offset[0]), prior.uv_px[1] + float(self._offset[1]))
+
     def reset(self) -> None:
         """Forget the track (the next update searches from its prior or the whole frame)."""
         self.last = None
