@@ -86,3 +86,12 @@ def test_a_vein_beyond_the_reach_is_still_chosen_when_it_is_the_only_one() -> No
     image = retina_with([((60, 420), (600, 420), 12)])
     _, v = pick_goal(image, (330.0, 200.0), reach_px=180.0, approach_from_uv_px=(-700.0, 240.0))
     assert abs(v - 420) <= 2
+
+
+def test_an_aligned_vein_beyond_the_reach_beats_a_misaligned_one_near_the_tip() -> None:
+    # Bench eyes 50034 and 60163: the only veins in reach ran ~54° across the needle; inserting across a
+    # vein skids the tip towards its flank, where the lumen is shallow and the pop hit the lower wall
+    # (double puncture). A vein running along the needle, farther away, is the better target.
+    image = retina_with([((380, 120), (520, 380), 12), ((60, 48), (600, 52), 12)])
+    u, v = pick_goal(image, (330.0, 250.0), reach_px=180.0, approach_from_uv_px=(-700.0, 250.0))
+    assert abs(v - (48 + 4 * (u - 60) / 540)) <= 3, (u, v)  # on the horizontal vein, ~200 px away

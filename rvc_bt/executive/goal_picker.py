@@ -67,7 +67,8 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
 
     `approach_from_uv_px`: where the needle comes from in the image (the trocar's pixel, usually off the
     image); when given, only points whose vein runs within `max_approach_angle_deg` of the line from there
-    are chosen, unless no such point is in reach (then the best-aligned one is, with a smaller score).
+    are chosen: in reach if there is a clean one there (no junction, no merge), else anywhere in view; only
+    without any does a misaligned point win (the best-aligned one, with a smaller score).
     Points within `junction_keepout_px` of a crossing or branching (structure-tensor coherence below
     `min_coherence`) are chosen only when nothing else is in reach: there the mask is widest, so the
     centreline's maximum lands between the vessels, up to a radius off either. So are centreline points
@@ -90,9 +91,10 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
     # The needle and its shadow come in from the left of the tip: keep the goal ahead of it or well aside.
     behind_needle = (offset_u < 0) & (np.abs(offset_v) < needle_keepout_px)
     inside = (us > border_px) & (us < width - border_px) & (vs > border_px) & (vs < height - border_px)
-    ok = inside & ~behind_needle & (reach < reach_px) & (reach > 10)
+    in_view = inside & ~behind_needle & (reach > 10)
+    ok = in_view & (reach < reach_px)
     if not np.any(ok):  # veins only far off (an eye with veins near the edges): any vein in view will do
-        ok = inside & ~behind_needle & (reach > 10)
+        ok = in_view
     if not np.any(ok):
         raise UsageError("no vein in view away from the needle and the image border to choose a goal from; "
                          "pass --goal X,Y")
@@ -113,6 +115,11 @@ def pick_goal(image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float], reac
         cos = np.abs(np.cos(along) * au + np.sin(along) * av) / np.maximum(np.hypot(au, av), 1e-9)
         aligned = cos >= math.cos(math.radians(max_approach_angle_deg))
         score = score + np.where(aligned, 0.0, -100.0 * (1.0 - cos))  # misaligned only as a last resort
+        # Inserting across a vein skids the tip towards its flank, where the lumen is shallow and the pop
+        # can reach the lower wall: a clean aligned point anywhere in view beats every misaligned one in reach.
+        clean_aligned = aligned & ~(near_junction | merged)
+        if not np.any(ok & clean_aligned) and np.any(in_view & clean_aligned):
+            ok = in_view & clean_aligned
     best = int(np.argmax(np.where(ok, score, -np.inf)))
     return float(us[best]), float(vs[best])
 
