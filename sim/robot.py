@@ -177,6 +177,32 @@ class SimRobot:
         self._pending = _Accepted(seq=seq, deadline_s=deadline, dq=dq)
         return True
 
+    def submit_late(self, command: JointCommand, submitted_s: float) -> bool:
+        """Submit `command` as if it had arrived just before the last `step`, when the device clock read
+        `submitted_s`: checked and counted exactly as `submit` then, and when accepted it is the command
+        that `step` would have promoted, so the next step integrates it. Returns whether it was accepted.
+
+        For a device that runs a step before its command arrives (the lockstep simulator's pipelining):
+        that step integrates the command before this one and only promotes the queued one, so it is
+        fully determined without it. Only valid right after a `step` with nothing queued.
+        """
+        if self._pending is not None or self._active is not None:
+            raise RuntimeError("SimRobot.submit_late: a command is already queued for the next step")
+        stepped_s = self._now_s
+        self._now_s = float(submitted_s)  # ownership and its timeout read the clock as submit did then
+        try:
+            accepted = self.submit(command)
+        finally:
+            self._now_s = stepped_s
+        if accepted:  # accepted implies not e-stopped: step would have kept it as the active command
+            self._active, self._pending = self._pending, None
+        return accepted
+
+    @property
+    def clock_s(self) -> float:
+        """The device clock `submit` reads: the start time of the last step (0 before the first)."""
+        return self._now_s
+
     def is_foreign(self, command: object) -> bool:
         """True when `command` comes from a sender other than the active owner (it would be rejected).
 

@@ -9,6 +9,7 @@ current state seq; real time: a wall-clock loop at 60 Hz. See docs/sim.md for th
 
 from __future__ import annotations
 
+import copy
 import os
 import signal
 import threading
@@ -133,6 +134,20 @@ class SimRig:
         frame = self.render_frame(next_stamp_s, t_sim) if frame_due else None
         return StepOutput(frame=frame, truth=self.truth(next_stamp_s), state=self.state(next_stamp_s))
 
+    def clone(self) -> SimRig:
+        """A copy to step without touching this rig: its mutable state (robot, tissue, metrics, counters,
+        step and frame seqs) copied. Shared, as a step never changes them: the scene, renderer, eye motion,
+        robot model and vein geometry (the renderer's reuse cache is keyed by every input of the drawing,
+        so whatever it holds the pixels are the same), and the last step's results (physics, tip, eye
+        offset, the robot's needle points and accepted commands), which a step replaces, never edits."""
+        robot, tissue = self.robot, self.tissue
+        shared: tuple[object, ...] = (
+            self.scene, self.camera, self.renderer, self.motion, robot.spec, robot.description, robot.model,
+            tissue.scene, tissue.params, tissue.eye, tissue._veins, tissue.vein_stiffness_n_m,
+            tissue._bow_sides, self._physics, self._tip_m, self._offset_m, robot._needle_cache,
+            robot._pending, robot._active)
+        return copy.deepcopy(self, {id(obj): obj for obj in shared if obj is not None})
+
     def scene_info(self, n_goals: int) -> dict[str, Any]:
         """Vein geometry and goal candidates for evaluation (the sim_control "scene" reply)."""
         rng = np.random.default_rng([self.seed, 0x60A1])
@@ -156,6 +171,9 @@ class SimConfig:
     motion: EyeMotion = field(default_factory=EyeMotion)
     transport: TransportConfig = field(default_factory=TransportConfig)
     render: bool = True
+    # Lockstep: compute the next step while the client works on this one (see SimServer). Off only to
+    # compare against the serial path: RVC_SIM_PIPELINE=0 in the environment of `python -m sim`.
+    pipeline: bool = field(default_factory=lambda: os.environ.get("RVC_SIM_PIPELINE", "1") != "0")
 
 
 class SimServer:
@@ -166,6 +184,15 @@ class SimServer:
     serializes all of them, and each step publishes its frame, truth and state before it lets go, so no
     other thread can slip a message in between. The main thread only republishes while idle (and runs the
     real-time loop).
+
+    Pipelining (lockstep, `SimConfig.pipeline`): with one step of device latency, step k+1 → k+2
+    integrates command k and only queues command k+1, so its physics, frame and truth are known as soon
+    as state k+1 is out. Right after publishing it, the same callback runs that step on a clone of the
+    rig (`_ahead`) while the client works on step k+1; command k+1 is then checked against the
+    published rig as before, submitted into the clone as if it had come before the step
+    (`SimRobot.submit_late`), and the kept frame and truth go out with a state rebuilt after it.
+    `self.rig` is always the published rig (what `status` reports); anything else that changes it
+    (e-stop, reset, a rejected foreign command) drops the clone first and computes it again after.
     """
 
     def __init__(self, config: SimConfig) -> None:
@@ -184,6 +211,8 @@ class SimServer:
         self._last_state: RobotState | None = None
         self._last_publish_s = time.monotonic()
         self._early: list[RobotCommand | EStop] = []  # what arrived before step 0 was out: applied after it
+        self._pipeline = config.pipeline and not config.realtime
+        self._ahead: tuple[SimRig, StepOutput] | None = None  # the next step, run before its command came
 
     # -- Zenoh callbacks (other threads) ----------------------------------------------------------------
 
@@ -203,14 +232,39 @@ class SimServer:
             return
         if command.seq != rig.step_index:
             rig.ignored_commands += 1  # stale, duplicate or from the future: not this step's
+            if self._ahead is not None:
+                self._ahead[0].ignored_commands += 1  # a counter only: the step is the same
             return
         if rig.robot.is_foreign(command):
+            self._ahead = None  # the rejection is counted in the published state: step from it again
             rig.robot.submit(command)  # rejected, counted and logged by the robot; never steps the rig
+            self._step_ahead()
             return
-        rig.robot.submit(command)
-        now = self.clock.now_s()
-        self.clock.advance()
-        self._publish(rig.step(now, self.clock.now_s(), self.clock.frame_due()))
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            rig.robot.submit(command)
+            now = self.clock.now_s()
+            self.clock.advance()
+            out = rig.step(now, self.clock.now_s(), self.clock.frame_due())
+        else:
+            stepped, early = ahead
+            stepped.robot.submit_late(command, rig.robot.clock_s)
+            self.clock.advance()
+            self.rig = stepped
+            out = StepOutput(frame=early.frame, truth=early.truth, state=stepped.state(early.state.stamp_s))
+        self._publish(out)
+        self._step_ahead()
+
+    def _step_ahead(self) -> None:
+        """Pipelining: run the next step on a clone of the (just published) rig and keep its outputs for
+        the command that completes it. Caller holds `_lock`."""
+        if not self._pipeline:
+            return
+        rig = self.rig.clone()
+        clock = copy.copy(self.clock)
+        now = clock.now_s()
+        clock.advance()
+        self._ahead = (rig, rig.step(now, clock.now_s(), clock.frame_due()))
 
     def _on_estop(self, estop: EStop) -> None:
         with self._lock:
@@ -222,12 +276,14 @@ class SimServer:
     def _apply_estop(self, estop: EStop) -> None:
         """Latch or release at once and re-publish the state (same seq, new mode). Caller holds `_lock`."""
         assert self._last_state is not None
+        self._ahead = None  # it was stepped without this e-stop state
         self.rig.robot.set_estop(estop.engaged)
         state = self.rig.state(self._last_state.stamp_s)
         _log.warning("e-stop", engaged=estop.engaged, source=estop.source)
         self._pub_state.put(state)
         self._last_state = state
         self._last_publish_s = time.monotonic()
+        self._step_ahead()
 
     def _status(self) -> dict[str, Any]:
         rig = self.rig
@@ -258,10 +314,12 @@ class SimServer:
                 if not self._serving:
                     raise UsageError("sim_control reset: the simulator is shutting down")
                 self._last_frame = None
+                self._ahead = None
                 self.rig = rig
                 self.clock.reset()
                 self._publish(rig.initial(self.clock.now_s()))
                 status = self._status()
+                self._step_ahead()
             _log.info("reset", seed=seed)
             return JsonMessage(kind="sim_control", data=status)
         raise UsageError(f"sim_control: unknown op {op!r} (expected 'status', 'scene' or 'reset')")
@@ -325,15 +383,7 @@ class SimServer:
         """Open the session, publish step 0, then serve until stopped; always closes the session."""
         try:
             self._open()
-            with self._lock:
-                self._publish(self.rig.initial(self.clock.now_s()))
-                self._serving = True
-                early, self._early = self._early, []
-                for item in early:
-                    if isinstance(item, EStop):
-                        self._apply_estop(item)
-                    else:
-                        self._apply_command(item)
+            self._start_serving()
             # One line on stdout that scripts and tests wait for (logs go to stderr).
             print(f"rvc-bt sim ready ns={self.keys.ns} seed={self.config.seed} "
                   f"realtime={self.config.realtime}", flush=True)
@@ -346,6 +396,20 @@ class SimServer:
         finally:
             self.close()
             _log.info("simulator down")
+
+    def _start_serving(self) -> None:
+        """Publish step 0, then apply what arrived before it, in order (pipelining: and step ahead)."""
+        with self._lock:
+            self._publish(self.rig.initial(self.clock.now_s()))
+            self._serving = True
+            early, self._early = self._early, []
+            for item in early:
+                if isinstance(item, EStop):
+                    self._apply_estop(item)
+                else:
+                    self._apply_command(item)
+            if self._ahead is None:
+                self._step_ahead()
 
     def _run_lockstep(self) -> None:
         """Steps happen in `_on_command`; here, only repeat the current frame and state while idle."""

@@ -220,3 +220,40 @@ def test_estop_reset_releases_ownership(robot: SimRobot) -> None:
     assert robot.owner is None and not robot.owner_active()
     with pytest.raises(ValueError, match="owner_timeout_s"):
         SimRobot(owner_timeout_s=0.0)
+
+
+def robot_view(robot: SimRobot) -> tuple[object, ...]:
+    """Everything of the robot that a state, a later step or a later submit can see."""
+    return (robot.q.tobytes(), robot.dq.tobytes(), robot.mode, robot.last_command_seq, robot.rejected_commands,
+            robot.foreign_commands, robot.owner, robot.owner_active(), robot.clock_s, robot.limits)
+
+
+def test_submit_late_after_the_step_equals_submit_before_it() -> None:
+    """The lockstep server's pipelining: stepping first and then `submit_late` gives the serial robot."""
+    script: list[SentCmd | None] = [s_cmd("executive", k, -1e-3 * (k % 3)) for k in range(8)]
+    script += [None] * 8  # the owner falls silent past the timeout
+    script += [s_cmd("other", 0, -2e-3), s_cmd("executive", 9, 0.0), s_cmd("other", 0, 0.0)]  # takeover, stale
+    script += [SentCmd(1, 3.5 * DT, (0.0, 0.0, -1e-3, 0.0, 0.0), "other"),  # expires before it acts
+               SentCmd(2, 1e9, (math.nan,) * 5, "other"), s_cmd("other", 3, -1e-3), "estop",
+               s_cmd("other", 4, -1e-3), "release", s_cmd("console", 0, 1e-3), s_cmd("console", 1, 1e-3)]
+    serial, piped = SimRobot(owner_timeout_s=0.1), SimRobot(owner_timeout_s=0.1)
+    for k, command in enumerate(script):
+        if isinstance(command, str):  # e-stop events come between steps, to both alike
+            serial.set_estop(command == "estop")
+            piped.set_estop(command == "estop")
+            continue
+        submitted_s = piped.clock_s
+        accepted = serial.submit(command) if command is not None else None
+        serial.step(k * DT)
+        piped.step(k * DT)
+        if command is not None:
+            assert piped.submit_late(command, submitted_s) == accepted, f"step {k}"
+        assert robot_view(piped) == robot_view(serial), f"after step {k}"
+    assert serial.foreign_commands == 1 and serial.owner == "console" and serial.limits.acceleration > 0
+
+
+def test_submit_late_refuses_a_queued_command(robot: SimRobot) -> None:
+    robot.submit(z_cmd(0, -1e-3))
+    robot.step(0.0)  # command 0 is now the active one
+    with pytest.raises(RuntimeError, match="already queued"):
+        robot.submit_late(z_cmd(1, -1e-3), 0.0)

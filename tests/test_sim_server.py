@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import pytest
@@ -16,7 +17,8 @@ from zenoh_util import loopback_endpoint, wait_until
 from rvc_bt.bench.sim_bench import SimClient, bench_sim, start_simulator, stop_simulator
 from rvc_bt.model.description import RobotDescription
 from rvc_bt.transport.bus import query
-from rvc_bt.transport.codec import CameraInfo, JsonMessage, RobotCommand, encode
+from rvc_bt.transport.codec import CameraInfo, EStop, JsonMessage, RobotCommand, RobotState, encode
+from sim.server import SimConfig, SimServer
 
 DT = 1.0 / 60.0
 DOWN = (0.0, 0.0, -1e-3, 0.0, 0.0)
@@ -26,11 +28,11 @@ STILL = (0.0,) * 5
 class Sim:
     """A running simulator child and a connected client; `close` stops both and returns the exit code."""
 
-    def __init__(self, *args: str) -> None:
+    def __init__(self, *args: str, keep_states: bool = False) -> None:
         self.endpoint = loopback_endpoint()
         self.proc = start_simulator(["--listen", self.endpoint, *args])
         try:
-            self.client = SimClient([self.endpoint])
+            self.client = SimClient([self.endpoint], keep_states=keep_states)
             self.client.wait_ready()
         except BaseException:
             stop_simulator(self.proc)
@@ -318,3 +320,150 @@ def test_bench_sim_reports_realtime_factor() -> None:
     result = bench_sim(seed=0, duration_s=1.0)
     assert result["steps"] == 60 and result["frames"] >= 29
     assert result["realtime_factor"] > 0 and result["frames_per_s"] > 0
+
+
+# -- pipelining: the next step computed before its command, identical to the serial path ---------------
+
+
+def approach(q: Sequence[float], k: int, target: tuple[float, float], expire: bool) -> RobotCommand:
+    """The closed-loop descent onto the goal vein (as above) as a command for step k; `expire`: one whose
+    deadline has already passed when it acts (the robot brakes)."""
+    tx, ty = target
+    vx = float(np.clip(6.0 * (tx - q[0]), -3e-3, 3e-3))
+    vy = float(np.clip(6.0 * (ty - q[1]), -3e-3, 3e-3))
+    aligned = abs(tx - q[0]) < 2e-6 and abs(ty - q[1]) < 2e-6
+    vz = -0.4e-3 if aligned or k > 200 else 0.0
+    return RobotCommand(seq=k, stamp_s=k * DT, deadline_s=k * DT + (0.0 if expire else 3 * DT),
+                        dq=(vx, vy, vz, 0.0, 0.0), sender="sim-client")
+
+
+class _Recorder:
+    """Stands in for a publisher: keeps (key, SHA-256 of the encoded message) of every put."""
+
+    def __init__(self, log: list[tuple[str, str]], key: str) -> None:
+        self.log, self.key = log, key
+
+    def put(self, message: object) -> None:
+        self.log.append((self.key, hashlib.sha256(encode(message)).hexdigest()))
+
+
+class OfflineServer(SimServer):
+    """The lockstep server without Zenoh: its callbacks called directly, its publishers recorded."""
+
+    def _open(self) -> None:
+        self.log: list[tuple[str, str]] = []
+        self._pub_frame, self._pub_truth, self._pub_state = (  # type: ignore[assignment]
+            _Recorder(self.log, key) for key in ("frame", "truth", "state"))
+        self._subscribers = {}
+
+    def state(self) -> RobotState:
+        assert self._last_state is not None
+        return self._last_state
+
+    def control(self, op: str, **data: object) -> dict:
+        return self._control(JsonMessage(kind="sim_control", data={"op": op, **data})).data
+
+
+def offline_run(pipeline: bool, steps: int) -> tuple[list[tuple[str, str]], list[dict], dict[str, int]]:
+    """A scripted descent to puncture on the in-process server, with e-stops, foreign, stale and malformed
+    commands, expired deadlines, status queries and a reset in between; what it published and reported."""
+    server = OfflineServer(SimConfig(seed=3, pipeline=pipeline))
+    server._open()
+    server._start_serving()
+    u, v = server.control("scene", n=1)["goal_candidates_px"][0]
+    home = server.rig.robot.needle().tip_m
+    target = ((u - 319.5) / 136.33e3 - home[0], (239.5 - v) / 136.33e3 - home[1])
+    statuses: list[dict] = []
+
+    def send(seq: int, dq: Sequence[float], sender: str = "sim-client", deadline_s: float = 1.0) -> None:
+        server._on_command(RobotCommand(seq=seq, stamp_s=0.0, deadline_s=deadline_s, dq=tuple(dq), sender=sender))
+
+    for k in range(steps):
+        if k in (40, 120):
+            server._on_estop(EStop(engaged=True, source="test", stamp_s=0.0))
+            statuses.append(server.control("status"))
+        if k in (43, 122):
+            server._on_estop(EStop(engaged=False, source="test", stamp_s=0.0))
+        if k in (60, 61, 130):
+            send(k, (0.0, 0.0, -5e-3, 0.0, 0.0), sender="intruder")  # rejected: never steps the rig
+            statuses.append(server.control("status"))
+        if k in (62, 90):
+            send(k - 1, DOWN)  # a stale copy: ignored
+            send(k + 3, DOWN)  # from the future: ignored
+        if k == 70:
+            send(k, (0.0, 0.0))  # the robot rejects it, and it steps the rig
+            continue
+        if k % 50 == 7:
+            statuses.append(server.control("status"))
+        server._on_command(approach(server.state().q, k, target, expire=k % 50 == 25))
+    counts = dict(server.rig.metrics.counts)
+    statuses.append(server.control("reset", seed=4))
+    for k in range(5):
+        server._on_command(RobotCommand(seq=k, stamp_s=k * DT, deadline_s=1.0, dq=DOWN, sender="sim-client"))
+    statuses.append(server.control("status"))
+    return server.log, statuses, counts
+
+
+def test_pipelined_steps_publish_exactly_what_the_serial_path_does() -> None:
+    serial, piped = offline_run(pipeline=False, steps=290), offline_run(pipeline=True, steps=290)
+    assert serial[2]["contact"] == 1 and serial[2]["puncture"] == 1, serial[2]  # the descent got there
+    assert sum(key == "frame" for key, _ in serial[0]) == 149  # frames 0..145, frame 0 again after reset
+    assert piped[0] == serial[0]  # every frame, truth record and state, byte for byte, in order
+    assert piped[1] == serial[1]  # status reports the published state (counters, step, mode)
+    by_step = {(st["step"], st["mode"]): st for st in serial[1]}
+    assert by_step[(40, "estopped")]["rejected_commands"] == 0
+    assert by_step[(130, "ok")]["rejected_commands"] == 9  # 3 intruder, 5 while e-stopped, 1 wrong length
+    assert by_step[(107, "ok")]["ignored_commands"] == 4 and serial[1][-1]["step"] == 5
+
+
+def zenoh_run(pipeline: bool, monkeypatch: pytest.MonkeyPatch, steps: int) -> tuple[list[str], ...]:
+    """The descent to puncture over Zenoh (an e-stop, a foreign and a stale command, expired deadlines on
+    the way) against `python -m sim` with pipelining on or off: frame digests, truth, states, statuses."""
+    monkeypatch.setenv("RVC_SIM_PIPELINE", "1" if pipeline else "0")
+    sim = Sim("--seed", "3", keep_states=True)
+    try:
+        client = sim.client
+        u, v = client.control("scene", n=1)["goal_candidates_px"][0]
+        statuses = [json.dumps(client.control("status"), sort_keys=True)]
+        state = client.states.latest()
+        assert state is not None and state.seq == 0
+        target: tuple[float, float] | None = None
+        for k in range(steps):
+            if k == 30:
+                client.estop(True)
+                assert client.states.wait_for(lambda s: s.mode == "estopped", 5.0) is not None
+                statuses.append(json.dumps(client.control("status"), sort_keys=True))
+            if k == 33:
+                client.estop(False)
+                assert client.states.wait_for(lambda s: s.mode == "stopped", 5.0) is not None
+            if k == 50:  # one publisher: the device sees these before the owner's command for step 50
+                client.commands.put(RobotCommand(seq=k, stamp_s=state.stamp_s, deadline_s=1.0,
+                                                 dq=(0.0, 0.0, -5e-3, 0.0, 0.0), sender="intruder"))
+                client.command(k - 1, state.stamp_s, DOWN)  # stale
+            command = approach(state.q, k, target or (0.0, 0.0), expire=k % 50 == 25)
+            state = client.step(command.dq, deadline_s=command.deadline_s)
+            if target is None:
+                nominal = wait_truth_step(client, 1)["nominal_tip_m"]
+                target = ((u - 319.5) / 136.33e3 - nominal[0], (239.5 - v) / 136.33e3 - nominal[1])
+        wait_truth_step(client, steps)
+        assert wait_until(lambda: len(client.frame_digests) >= steps // 2 + 1, 5.0)
+        statuses.append(json.dumps(client.control("status"), sort_keys=True))
+        with client._lock:
+            encoded = [encode(s).hex() for s in client.state_log]
+        states = [s for i, s in enumerate(encoded) if i == 0 or s != encoded[i - 1]]  # idle repeats
+        truths = [json.dumps(t, sort_keys=True) for t in sorted(client.truths, key=lambda t: t["step"])]
+        return list(client.frame_digests), truths, states, statuses
+    finally:
+        assert sim.close() == 0
+
+
+def test_pipelining_on_and_off_give_byte_identical_frames_truth_and_states(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    serial = zenoh_run(False, monkeypatch, steps=285)
+    piped = zenoh_run(True, monkeypatch, steps=285)
+    kinds = [e["type"] for t in serial[1] for e in json.loads(t)["events"]]
+    assert kinds[:2] == ["contact", "puncture"], kinds
+    assert len(serial[0]) == 285 // 2 + 1 and len(serial[1]) == 285
+    assert any('"estopped"' in s for s in serial[3])
+    for name, a, b in zip(("frames", "truth", "states", "statuses"), serial, piped, strict=True):
+        assert a == b, name

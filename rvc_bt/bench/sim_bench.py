@@ -49,12 +49,13 @@ class _Chain:
 class SimClient:
     """A lockstep client of the simulator: one `step(dq)` per control step; close() always.
 
-    Keeps every truth record and a digest of every frame (for determinism checks), plus the last frame.
-    The simulator repeats its current frame and state while idle; repeats (same seq) are dropped here.
+    Keeps every truth record and a digest of every frame (for determinism checks), plus the last frame;
+    `keep_states` also keeps every state as it arrived (`state_log`, idle repeats included).
+    The simulator repeats its current frame and state while idle; repeated frames (same seq) are dropped here.
     """
 
     def __init__(self, connect: Sequence[str], ns: str = "rvc", keep_frames: bool = False,
-                 digest_frames: bool = True) -> None:
+                 digest_frames: bool = True, keep_states: bool = False) -> None:
         self.keys = Keys(ns)
         self.session: zenoh.Session = open_session(TransportConfig(connect=tuple(connect), ns=ns))
         self._lock = threading.Lock()
@@ -64,6 +65,8 @@ class SimClient:
         self.frames: list[Frame] = []
         self.last_frame: Frame | None = None
         self._keep_frames = keep_frames
+        self._keep_states = keep_states
+        self.state_log: list[RobotState] = []
         self._digest_frames = digest_frames
         self.frame_count = 0
         self._chain: _Chain | None = None
@@ -94,7 +97,10 @@ class SimClient:
                 self._truth_arrived.notify_all()
             self._advance_chain()
 
-    def _on_state(self, _state: RobotState) -> None:
+    def _on_state(self, state: RobotState) -> None:
+        if self._keep_states:
+            with self._lock:
+                self.state_log.append(state)
         self._advance_chain()
 
     def _advance_chain(self) -> None:
