@@ -132,7 +132,10 @@ class PunctureDetector:
     """Frame-by-frame puncture detector; one instance per insertion (call `reset` before the next)."""
 
     def __init__(self, weights: Path | None = None, rule: ConfirmationRule | None = None,
-                 threads: int | None = 2) -> None:
+                 threads: int | None = 1) -> None:
+        """Load the weights and warm the network up. One intra-op thread by default: with two on a
+        2-core machine, an inference now and then waited for a descheduled worker (3 → 10–17 ms: frame →
+        command up to 43 ms); one thread takes 3–5 ms every time (`rvc-bt bench latency`)."""
         self.model, self.summary = load_weights(weights)
         self.rule = rule or ConfirmationRule()
         c = self.model.config
