@@ -4,6 +4,7 @@ then computes DESIGN.md's `run` metrics. The executive never reads this; only th
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 from typing import Any
@@ -11,54 +12,81 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rvc_bt.transport.bus import TypedSubscriber
-from rvc_bt.transport.codec import JsonMessage
+from rvc_bt.transport.codec import JsonMessage, decode
 from rvc_bt.transport.keys import Keys
 
 
 class TruthMonitor:
-    """Collects the simulator's truth records (per control step) and events."""
+    """Collects the simulator's truth records (per control step) and events.
+
+    The Zenoh callback only keeps the raw payload; decoding waits for the first query. The callback runs
+    on the thread that then delivers the robot state the executive waits for, so a JSON parse there
+    (~0.1 ms, 0.3 ms at p99) sat on the frame → command path of every embedded run.
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys) -> None:
         self._lock = threading.Lock()
-        self.records: list[dict[str, Any]] = []
-        self.events: list[dict[str, Any]] = []
-        self._sub = TypedSubscriber(session, keys.sim_truth, JsonMessage, self._on_truth)
+        self._records: list[dict[str, Any]] = []
+        self._events: list[dict[str, Any]] = []
+        self._raw: list[bytes] = []
+        self.malformed = 0
+        self._sub = session.declare_subscriber(keys.sim_truth, self._on_sample)
 
-    def _on_truth(self, message: JsonMessage) -> None:
-        if message.kind != "truth":
-            return
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            raw = sample.payload.to_bytes()
+        except Exception:  # a payload Zenoh cannot hand over counts as malformed, never raises here
+            raw = b""
         with self._lock:
-            self.records.append(message.data)
-            self.events.extend(message.data.get("events", []))
+            self._raw.append(raw)
+
+    def _decoded(self) -> None:
+        """Decode what arrived since the last query. Caller holds `_lock`."""
+        for raw in self._raw:
+            message = decode(raw, JsonMessage)
+            if not isinstance(message, JsonMessage):
+                self.malformed += 1
+            elif message.kind == "truth":
+                self._records.append(message.data)
+                self._events.extend(message.data.get("events", []))
+        self._raw.clear()
+
+    @property
+    def records(self) -> list[dict[str, Any]]:
+        with self._lock:
+            self._decoded()
+            return list(self._records)
+
+    @property
+    def events(self) -> list[dict[str, Any]]:
+        with self._lock:
+            self._decoded()
+            return list(self._events)
 
     def close(self) -> None:
-        self._sub.close()
+        with contextlib.suppress(zenoh.ZError):  # the session closed first
+            self._sub.undeclare()
 
     def first_event(self, kind: str) -> dict[str, Any] | None:
-        with self._lock:
-            return next((e for e in self.events if e.get("type") == kind), None)
+        return next((e for e in self.events if e.get("type") == kind), None)
 
     def count(self, kind: str) -> int:
-        with self._lock:
-            return sum(1 for e in self.events if e.get("type") == kind)
+        return sum(1 for e in self.events if e.get("type") == kind)
 
     def record_at(self, stamp_s: float) -> dict[str, Any] | None:
         """The truth record of the step stamped `stamp_s` (or the last one before it)."""
-        with self._lock:
-            best = None
-            for rec in self.records:
-                if rec.get("stamp_s", math.inf) <= stamp_s + 1e-9:
-                    best = rec
-            return best
+        best = None
+        for rec in self.records:
+            if rec.get("stamp_s", math.inf) <= stamp_s + 1e-9:
+                best = rec
+        return best
 
     def nominal_z_at(self, stamp_s: float) -> float | None:
         rec = self.record_at(stamp_s)
         return None if rec is None else float(rec["nominal_tip_m"][2])
 
     def rcm_error_max_um(self) -> float | None:
-        with self._lock:
-            values = [float(r["rcm_error_m"]) for r in self.records if r.get("rcm_error_m") is not None]
+        values = [float(r["rcm_error_m"]) for r in self.records if r.get("rcm_error_m") is not None]
         return max(values) * 1e6 if values else None
 
 

@@ -1,0 +1,43 @@
+"""TruthMonitor over real Zenoh: raw payloads kept in the callback, decoded on the first query."""
+
+from __future__ import annotations
+
+from zenoh_util import loopback_endpoint, wait_until
+
+from rvc_bt.evaluation.run_summary import TruthMonitor
+from rvc_bt.transport.bus import TypedPublisher
+from rvc_bt.transport.codec import JsonMessage
+from rvc_bt.transport.keys import Keys
+from rvc_bt.transport.session import TransportConfig, open_session
+
+
+def test_records_events_and_garbage_are_read_back_in_order() -> None:
+    endpoint, keys = loopback_endpoint(), Keys("rvc")
+    device = open_session(TransportConfig(listen=(endpoint,)))
+    viewer = open_session(TransportConfig(connect=(endpoint,)))
+    monitor = TruthMonitor(viewer, keys)
+    publisher = TypedPublisher(device, keys.sim_truth, reliable_delivery=True)
+    try:
+        assert publisher.wait_for_subscribers(5.0)
+        records = [{"step": k, "stamp_s": k / 60.0, "nominal_tip_m": [0.0, 0.0, 1e-4 - k * 1e-6],
+                    "rcm_error_m": k * 1e-7, "events": [{"type": "contact", "stamp_s": k / 60.0}] if k == 2 else []}
+                   for k in range(1, 5)]
+        for rec in records[:2]:
+            publisher.put(JsonMessage(kind="truth", data=rec))
+        publisher.put_raw(b"\x00not a payload")
+        publisher.put(JsonMessage(kind="status", data={}))  # another kind on the key: ignored
+        for rec in records[2:]:
+            publisher.put(JsonMessage(kind="truth", data=rec))
+        assert wait_until(lambda: len(monitor.records) == 4, 5.0), monitor.records
+        assert [r["step"] for r in monitor.records] == [1, 2, 3, 4]
+        assert monitor.malformed == 1
+        assert monitor.first_event("contact") == {"type": "contact", "stamp_s": 2 / 60.0}
+        assert monitor.count("contact") == 1 and monitor.count("puncture") == 0
+        assert monitor.record_at(2.5 / 60.0)["step"] == 2  # type: ignore[index]
+        assert monitor.nominal_z_at(3 / 60.0) == 1e-4 - 3e-6
+        assert monitor.rcm_error_max_um() == 4e-7 * 1e6
+    finally:
+        monitor.close()
+        publisher.close()
+        viewer.close()
+        device.close()
