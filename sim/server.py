@@ -216,12 +216,20 @@ class SimServer:
 
     # -- Zenoh callbacks (other threads) ----------------------------------------------------------------
 
-    def _on_command(self, command: RobotCommand) -> None:
+    def _on_input(self, item: RobotCommand | EStop) -> None:
+        """The callback of both the command and the e-stop keys: apply at once, or keep it for after step 0."""
         with self._lock:
             if self._serving:
-                self._apply_command(command)
+                self._apply(item)
             elif self._last_state is None:
-                self._early.append(command)
+                self._early.append(item)
+
+    def _apply(self, item: RobotCommand | EStop) -> None:
+        """Apply a command or an e-stop. Caller holds `_lock`."""
+        if isinstance(item, EStop):
+            self._apply_estop(item)
+        else:
+            self._apply_command(item)
 
     def _apply_command(self, command: RobotCommand) -> None:
         """Lockstep: step once on the current step's command and publish; real time: queue it for the
@@ -265,13 +273,6 @@ class SimServer:
         now = clock.now_s()
         clock.advance()
         self._ahead = (rig, rig.step(now, clock.now_s(), clock.frame_due()))
-
-    def _on_estop(self, estop: EStop) -> None:
-        with self._lock:
-            if self._serving:
-                self._apply_estop(estop)
-            elif self._last_state is None:
-                self._early.append(estop)
 
     def _apply_estop(self, estop: EStop) -> None:
         """Latch or release at once and re-publish the state (same seq, new mode). Caller holds `_lock`."""
@@ -347,8 +348,8 @@ class SimServer:
         self._pub_truth = TypedPublisher(session, keys.sim_truth, express=True, reliable_delivery=True)
         self._pub_state = TypedPublisher(session, keys.robot_state, express=True, reliable_delivery=True)
         self._subscribers: dict[str, TypedSubscriber[Any]] = {
-            "robot_command": TypedSubscriber(session, keys.robot_command, RobotCommand, self._on_command),
-            "estop": TypedSubscriber(session, keys.estop, EStop, self._on_estop),
+            "robot_command": TypedSubscriber(session, keys.robot_command, RobotCommand, self._on_input),
+            "estop": TypedSubscriber(session, keys.estop, EStop, self._on_input),
         }
         description = self.rig.robot.description
         camera_info = self.rig.camera_info()
@@ -404,15 +405,12 @@ class SimServer:
             self._serving = True
             early, self._early = self._early, []
             for item in early:
-                if isinstance(item, EStop):
-                    self._apply_estop(item)
-                else:
-                    self._apply_command(item)
+                self._apply(item)
             if self._ahead is None:
                 self._step_ahead()
 
     def _run_lockstep(self) -> None:
-        """Steps happen in `_on_command`; here, only repeat the current frame and state while idle."""
+        """Steps happen in `_on_input`; here, only repeat the current frame and state while idle."""
         while True:
             with self._lock:
                 wait = REPUBLISH_PERIOD_S - (time.monotonic() - self._last_publish_s)

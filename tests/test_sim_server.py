@@ -376,14 +376,14 @@ def offline_run(pipeline: bool, steps: int) -> tuple[list[tuple[str, str]], list
     statuses: list[dict] = []
 
     def send(seq: int, dq: Sequence[float], sender: str = "sim-client", deadline_s: float = 1.0) -> None:
-        server._on_command(RobotCommand(seq=seq, stamp_s=0.0, deadline_s=deadline_s, dq=tuple(dq), sender=sender))
+        server._on_input(RobotCommand(seq=seq, stamp_s=0.0, deadline_s=deadline_s, dq=tuple(dq), sender=sender))
 
     for k in range(steps):
         if k in (40, 120):
-            server._on_estop(EStop(engaged=True, source="test", stamp_s=0.0))
+            server._on_input(EStop(engaged=True, source="test", stamp_s=0.0))
             statuses.append(server.control("status"))
         if k in (43, 122):
-            server._on_estop(EStop(engaged=False, source="test", stamp_s=0.0))
+            server._on_input(EStop(engaged=False, source="test", stamp_s=0.0))
         if k in (60, 61, 130):
             send(k, (0.0, 0.0, -5e-3, 0.0, 0.0), sender="intruder")  # rejected: never steps the rig
             statuses.append(server.control("status"))
@@ -395,11 +395,11 @@ def offline_run(pipeline: bool, steps: int) -> tuple[list[tuple[str, str]], list
             continue
         if k % 50 == 7:
             statuses.append(server.control("status"))
-        server._on_command(approach(server.state().q, k, target, expire=k % 50 == 25))
+        server._on_input(approach(server.state().q, k, target, expire=k % 50 == 25))
     counts = dict(server.rig.metrics.counts)
     statuses.append(server.control("reset", seed=4))
     for k in range(5):
-        server._on_command(RobotCommand(seq=k, stamp_s=k * DT, deadline_s=1.0, dq=DOWN, sender="sim-client"))
+        server._on_input(RobotCommand(seq=k, stamp_s=k * DT, deadline_s=1.0, dq=DOWN, sender="sim-client"))
     statuses.append(server.control("status"))
     return server.log, statuses, counts
 
