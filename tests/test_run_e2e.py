@@ -46,7 +46,10 @@ def test_navigation_starts_when_the_defocused_tip_is_invisible_at_home(tmp_path:
 
 def test_watch_shows_the_live_tree_of_a_running_trial(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    run = subprocess.Popen(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "22", "--listen", endpoint),
+    # The run waits for a console goal, so it is still running whenever `watch` gets there: a trial that
+    # chose its own goal could end (~3 s) before `watch` had started on a loaded machine.
+    run = subprocess.Popen(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "22", "--listen", endpoint,
+                                "--goal", "console"),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         watch = subprocess.run(_rvc("watch", "--connect", endpoint, "--once", "--plain", "--timeout", "120"),
@@ -57,6 +60,7 @@ def test_watch_shows_the_live_tree_of_a_running_trial(tmp_path: Path) -> None:
         assert "navigate_safely [Guard]" in text
         assert "navigate [Navigate]" in text
     finally:
+        run.send_signal(signal.SIGINT)  # waiting for a goal: stop it (halt, abort policy, exit 1)
         try:
             run.wait(timeout=120)
         except subprocess.TimeoutExpired:
