@@ -181,7 +181,7 @@ class SimServer:
 
     Lockstep steps run in the Zenoh thread that delivers the command (no hand-over to another thread: a
     round trip costs two thread wake-ups less); e-stop and reset apply in their own callbacks. `_lock`
-    serializes all of them, and each step publishes its frame, truth and state before it lets go, so no
+    serializes all of them, and each step publishes its truth, state and frame before it lets go, so no
     other thread can slip a message in between. The main thread only republishes while idle (and runs the
     real-time loop).
 
@@ -200,7 +200,7 @@ class SimServer:
         self.keys = Keys(config.transport.ns)
         self.clock: LockstepClock = RealtimeClock() if config.realtime else LockstepClock()
         # Guards the rig, the clock and the publishers between the Zenoh callback threads and the main
-        # thread; held while publishing so a step's frame, truth and state go out together, in order.
+        # thread; held while publishing so a step's truth, state and frame go out together, in that order.
         self._lock = threading.Lock()
         self.rig = SimRig(config.seed, config.motion, config.render)
         self._stop = threading.Event()
@@ -328,19 +328,20 @@ class SimServer:
     # -- publishing -------------------------------------------------------------------------------------
 
     def _publish(self, out: StepOutput) -> None:
-        """Frame, truth, state, in that order. Caller holds `_lock`."""
-        if out.frame is not None:
-            self._pub_frame.put(out.frame)
-            self._last_frame = out.frame
+        """Truth, state, frame, in that order. Caller holds `_lock`."""
         self._pub_truth.put(out.truth)
         self._pub_state.put(out.state)
         self._last_state = out.state
+        if out.frame is not None:
+            self._pub_frame.put(out.frame)
+            self._last_frame = out.frame
         self._last_publish_s = time.monotonic()
 
     def _open(self) -> None:
         self.session = session = open_session(self.config.transport)
         keys = self.keys
-        # All three express and of one priority: one queue, so a state never overtakes its frame or truth.
+        # All three express and of one priority: one queue, so they arrive in the order put (truth, state,
+        # frame: docs/sim.md).
         # Never dropped under congestion: a lockstep client waits for each of them (TypedPublisher). In real
         # time a frame may be dropped rather than let a slow viewer hold up the clock.
         lockstep = not self.config.realtime

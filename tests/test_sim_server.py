@@ -416,6 +416,20 @@ def test_pipelined_steps_publish_exactly_what_the_serial_path_does() -> None:
     assert by_step[(107, "ok")]["ignored_commands"] == 4 and serial[1][-1]["step"] == 5
 
 
+def test_each_step_publishes_truth_then_state_then_its_frame() -> None:
+    """The state goes before the frame (and truth before both): a client that needs only the state (the
+    MPC's preparation, a scripted client) has it while the frame is still on the wire, and the executive's
+    frame → command interval starts at the frame's own arrival."""
+    for pipeline in (False, True):
+        log = offline_run(pipeline=pipeline, steps=40)[0]
+        keys = [key for key, _ in log]
+        frames = [i for i, key in enumerate(keys) if key == "frame"]
+        assert len(frames) >= 20
+        for i in frames:
+            assert keys[i - 2:i] == ["truth", "state"], (pipeline, i, keys[i - 3:i + 1])
+        assert keys[:3] == ["truth", "state", "frame"]  # step 0 too
+
+
 def zenoh_run(pipeline: bool, monkeypatch: pytest.MonkeyPatch, steps: int) -> tuple[list[str], ...]:
     """The descent to puncture over Zenoh (an e-stop, a foreign and a stale command, expired deadlines on
     the way) against `python -m sim` with pipelining on or off: frame digests, truth, states, statuses."""

@@ -25,6 +25,7 @@ from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
 
 CONTROL_PERIOD_S = 1.0 / 60.0
+FRAME_RATE_HZ = 30.0  # the simulated camera's frame rate (camera info); frames fall on these stamps
 
 
 def frame_digest(frame: Frame) -> str:
@@ -128,6 +129,15 @@ class SimClient:
         with self._truth_arrived:
             return self._truth_arrived.wait_for(
                 lambda: bool(self.truths) and int(self.truths[-1].get("step", -1)) >= step, timeout_s)
+
+    def frame_for(self, state: RobotState, timeout_s: float = 10.0) -> Frame | None:
+        """The frame of `state`'s step when one is due (waited for: the device publishes a step's frame
+        right after its state), else the latest frame; None when a due frame does not come in time."""
+        phase = state.stamp_s * FRAME_RATE_HZ
+        if abs(phase - round(phase)) >= 1e-6:
+            with self._lock:
+                return self.last_frame
+        return self.frame_sub.wait_for(lambda f: f.stamp_s >= state.stamp_s - 1e-9, timeout_s)
 
     def wait_ready(self, timeout_s: float = 20.0) -> RobotState:
         """Block until the simulator's state arrives (it re-publishes every 0.2 s while waiting)."""

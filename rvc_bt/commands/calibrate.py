@@ -54,7 +54,7 @@ def calibrate_over(client: SimClient, robot: RobotModel, camera: CameraInfo,
     seen = -1
     for _ in range(MAX_STEPS):
         state = client.states.latest() or client.wait_ready()
-        frame = client.last_frame
+        frame = client.frame_for(state)  # the step's own frame: it follows its state on the wire
         image = None
         if frame is not None and frame.seq != seen:
             seen, image = frame.seq, frame.image

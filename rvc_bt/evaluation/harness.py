@@ -26,7 +26,6 @@ from rvc_bt.transport.bus import query
 from rvc_bt.transport.codec import CameraInfo, Frame, RobotState
 
 Array = NDArray[np.float64]
-FRAME_RATE_HZ = 30.0  # the simulated camera's frame rate (camera info); frames fall on these stamps
 
 
 @dataclass(frozen=True)
@@ -112,12 +111,9 @@ class SimHarness:
         """Command `dq` for the current step and wait for the next state (blocks one lockstep round trip)."""
         state = self.client.step([float(v) for v in dq], timeout_s=self.timeout_s)
         self.last_command = np.asarray(dq, dtype=np.float64).copy()
-        frame = self.client.last_frame
-        phase = state.stamp_s * FRAME_RATE_HZ
-        if abs(phase - round(phase)) < 1e-6:  # a frame belongs to this step: pair the right one (by stamp)
-            frame = self.client.frame_sub.wait_for(lambda f: f.stamp_s >= state.stamp_s - 1e-9, self.timeout_s)
-            if frame is None:
-                raise DeviceError(f"simulator: no frame stamped {state.stamp_s:.4f} s within {self.timeout_s} s")
+        frame = self.client.frame_for(state, self.timeout_s)  # when one belongs to this step, that one
+        if frame is None and self.client.last_frame is not None:
+            raise DeviceError(f"simulator: no frame stamped {state.stamp_s:.4f} s within {self.timeout_s} s")
         new_frame = frame if frame is not None and frame.seq != self._frame_seq else None
         if new_frame is not None:
             self._frame_seq = new_frame.seq
