@@ -73,7 +73,7 @@ class Move(py_trees.behaviour.Behaviour):
         return py_trees.common.Status.SUCCESS if self.left <= 0 else py_trees.common.Status.RUNNING
 
 
-def _executive(journal: Journal, ticks: int) -> tuple[Executive, JournalPublisher]:
+def _executive(journal: Journal, ticks: int, on_state: Any = None) -> tuple[Executive, JournalPublisher]:
     publisher = JournalPublisher(journal)
     robot = RobotLink(publisher, N_JOINTS)  # type: ignore[arg-type]
     root = Move(robot, journal, ticks)
@@ -87,7 +87,7 @@ def _executive(journal: Journal, ticks: int) -> tuple[Executive, JournalPublishe
         journal.events.append(f"hook {tick}")
 
     executive = Executive(root, FakeLink(journal), robot, on_frame, snapshots, dict, frame_rate_hz=30.0,  # type: ignore[arg-type]
-                          on_tick=on_tick)
+                          on_tick=on_tick, on_state=on_state)
     return executive, publisher
 
 
@@ -112,3 +112,21 @@ def test_no_automatic_gc_inside_a_tick_and_gc_is_restored_after_the_run() -> Non
     assert journal.gc_enabled_in_tick == [False, False, False]
     assert gc.isenabled()
     assert gc.get_freeze_count() == 0
+
+
+def test_the_state_hook_runs_before_the_frame_is_awaited() -> None:
+    """`on_state` (the MPC's preparation) overlaps the frame's transfer: after begin_tick, before the frame."""
+    journal = Journal()
+    seen: list[tuple[int, bool]] = []
+    holder: list[Executive] = []
+
+    def on_state(state: RobotState) -> None:
+        seen.append((state.seq, holder[0].robot.state is state))  # begin_tick ran: the link has the state
+        journal.events.append(f"prepare {state.seq}")
+
+    executive, _ = _executive(journal, ticks=3, on_state=on_state)
+    holder.append(executive)
+    executive.run(max_duration_s=10.0)
+    assert journal.events[:4] == ["state 0", "prepare 0", "frame 0", "command 0"]
+    assert journal.events[6:8] == ["state 1", "prepare 1"]
+    assert seen[:3] == [(0, True), (1, True), (2, True)]

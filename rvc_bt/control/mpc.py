@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from rvc_bt.control.path_constraint import PathConstraint
 from rvc_bt.errors import ControlError
 from rvc_bt.log import get_logger
-from rvc_bt.model.robot_model import RobotModel
+from rvc_bt.model.robot_model import Kinematics, RobotModel
 
 Array = NDArray[np.float64]
 _log = get_logger("mpc")
@@ -123,6 +123,32 @@ class MpcResult:
         return self.status is MpcStatus.SOLVED
 
 
+@dataclass(frozen=True)
+class _Linearization:
+    """Everything of one QP that depends on the measured state and the speed limit, not on the target:
+    kinematics, Jacobian rows, the Hessian before path terms, and the state's bounds (`RcmMpc.prepare`)."""
+
+    key: bytes  # q, previous command and speed limit, exactly
+    kin: Kinematics
+    rcm_now: float
+    step_um: float
+    per_step: Array
+    tip_steps: Array
+    tip_ends: Array
+    weighted: Array
+    hessian: Array  # read-only: a request with a path adds to a copy
+    smooth_gradient: Array
+    rcm_gradient: Array
+    rcm_rows: Array
+    rcm_lower: Array
+    rcm_upper: Array
+    end_steps: Array
+    accel_lo: Array
+    accel_hi: Array
+    q_lo: Array
+    q_hi: Array
+
+
 class RcmMpc:
     """The controller: one dense ProxSuite QP object reused (warm-started) across ticks.
 
@@ -168,14 +194,97 @@ class RcmMpc:
         # Smoothness between blocks is weighted by how many steps apart their centres are.
         self._regularizer = (2.0 * s.smoothness_weight * self._difference.T @ self._difference
                              + 2.0 * s.effort_weight * np.kron(np.diag(self.blocks), np.eye(n)))
+        self._block_eye = np.eye(n_blocks)
+        gaps = np.r_[1.0, 0.5 * (np.array(self.blocks[:-1]) + np.array(self.blocks[1:]))]
+        self._accel = (gaps[:, None] * (robot.a_limit * s.dt_s / robot.v_limit)[None, :]).reshape(-1)
+        weights = np.full(horizon, s.tracking_weight)
+        weights[-1] += s.terminal_weight
+        self._weight_rows = np.repeat(weights, 3)
         self._qp: proxsuite.proxqp.dense.QP | None = None
         self._last_dq = np.zeros(n)
+        self._lin: _Linearization | None = None
+        self._last_speed = self.settings.tip_speed_limit_m_s  # what `prepare` assumes the next request asks
+        self.solves = 0  # calls of `solve`
+        self.prepared_hits = 0  # solves that found their linearization already built by `prepare`
         self.cold_restarts = 0  # solves a warm start failed and a cold start re-solved (for benches and logs)
 
     def reset(self) -> None:
         """Forget the warm start and the previous command (e.g. after a stop)."""
         self._qp = None
         self._last_dq = np.zeros(self.n_joints)
+        self._lin = None
+
+    def prepare(self, q: Array, dq_now: Array | None = None, tip_speed_limit_m_s: float | None = None) -> None:
+        """Build the next solve's state-dependent half now (e.g. while the frame is still on its way).
+
+        A `solve` with the same q, dq_now and speed limit then only adds the target's terms: the result
+        is bit for bit what it would have been without `prepare`. The speed defaults to the last solve's.
+        Invalid input is left for `solve` to report.
+        """
+        q = np.asarray(q, dtype=float)
+        previous = self._last_dq if dq_now is None else np.asarray(dq_now, dtype=float)
+        speed = self._last_speed if tip_speed_limit_m_s is None else float(tip_speed_limit_m_s)
+        n = self.n_joints
+        if q.shape != (n,) or previous.shape != (n,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(previous))):
+            return
+        if math.isfinite(speed) and speed > 0:
+            self._linearization(q, previous, speed, prepared=True)
+
+    def _linearization(self, q: Array, previous: Array, speed: float, prepared: bool = False) -> _Linearization:
+        """The state-dependent half of the QP at (q, previous, speed): the cached one when the key matches."""
+        key = q.tobytes() + previous.tobytes() + np.float64(speed).tobytes()
+        lin = self._lin
+        if lin is not None and lin.key == key:
+            if not prepared:
+                self.prepared_hits += 1
+            return lin
+        s, n, horizon = self.settings, self.n_joints, self.settings.horizon
+        # With a command latency, the commands already sent move the robot first: plan from where they lead.
+        if s.latency_steps:
+            q = q + previous * s.dt_s * s.latency_steps
+        kin = self.robot.kinematics(q)
+        rcm_vec = self.robot.rcm_error(kin)
+        um = 1e6  # every length row and cost is in micrometres
+        v_lim = self.robot.v_limit
+        per_step = kin.tip_jacobian * (um * s.dt_s) * v_lim[None, :]  # µm of tip travel per step per unit z
+        step_um = speed * s.dt_s * um  # one step of travel at the speed limit
+        tip_steps = _kron(self._lower_steps, per_step)  # (3N x nB): tip displacement after each step
+        w_rows = self._weight_rows / step_um**2
+        weighted = tip_steps.T * w_rows
+        hessian = 2.0 * weighted @ tip_steps + self._regularizer
+        offset = np.zeros(self.n_var)
+        offset[:n] = previous / v_lim
+        # RCM: two components perpendicular to the shaft, hard within the margin, and pulled to zero.
+        axis = kin.shaft_axis
+        helper = np.array([0.0, 1.0, 0.0]) if abs(axis[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        n1 = _cross(axis, helper)
+        n1 /= np.linalg.norm(n1)
+        normals = np.vstack([n1, _cross(axis, n1)])
+        rcm_step = (normals @ self.robot.rcm_jacobian(kin)) * (um * s.dt_s) * v_lim[None, :]
+        c_now = normals @ rcm_vec * um
+        rcm_steps = _kron(self._lower_steps, rcm_step)
+        c_all = np.tile(c_now, horizon)
+        hessian += 2.0 * s.rcm_weight * rcm_steps.T @ rcm_steps
+        bound = s.rcm_tolerance_m * s.rcm_margin / math.sqrt(2.0) * um
+        end_steps = (self._block_ends + 1)[:, None]
+        rcm_allow = np.maximum(bound, np.abs(c_now)[None, :] - end_steps * s.rcm_recovery_m_per_step * um).reshape(-1)
+        c_rep = np.tile(c_now, len(self.blocks))
+        # Acceleration between blocks: a block change of m steps may change velocity by a·dt per step.
+        accel_lo, accel_hi = -self._accel.copy(), self._accel.copy()
+        accel_lo[:n] += previous / v_lim
+        accel_hi[:n] += previous / v_lim
+        hessian.setflags(write=False)
+        lin = _Linearization(
+            key=key, kin=kin, rcm_now=float(np.linalg.norm(rcm_vec)), step_um=step_um, per_step=per_step,
+            tip_steps=tip_steps, tip_ends=_kron(self._lower_ends, per_step), weighted=weighted, hessian=hessian,
+            smooth_gradient=2.0 * s.smoothness_weight * self._difference.T @ offset,
+            rcm_gradient=2.0 * s.rcm_weight * rcm_steps.T @ c_all, rcm_rows=_kron(self._lower_ends, rcm_step),
+            rcm_lower=-rcm_allow - c_rep, rcm_upper=rcm_allow - c_rep, end_steps=end_steps,
+            accel_lo=accel_lo, accel_hi=accel_hi,
+            q_lo=np.tile(np.minimum(self.robot.q_lower - q, 0.0) / (v_lim * s.dt_s), len(self.blocks)),
+            q_hi=np.tile(np.maximum(self.robot.q_upper - q, 0.0) / (v_lim * s.dt_s), len(self.blocks)))
+        self._lin = lin
+        return lin
 
     def _zero(self, status: MpcStatus, message: str, started: float, rcm: float) -> MpcResult:
         self._last_dq = np.zeros(self.n_joints)
@@ -202,6 +311,7 @@ class RcmMpc:
     def solve(self, q: Array, request: MotionRequest, dq_now: Array | None = None) -> MpcResult:
         """Compute the joint velocity to command now (blocks for one QP solve, ~100 µs)."""
         started = time.perf_counter()
+        self.solves += 1
         s, n, horizon = self.settings, self.n_joints, self.settings.horizon
         q = np.asarray(q, dtype=float)
         if q.shape != (n,) or not np.all(np.isfinite(q)):
@@ -219,50 +329,20 @@ class RcmMpc:
         previous = self._last_dq if dq_now is None else np.asarray(dq_now, dtype=float)
         if previous.shape != (n,) or not np.all(np.isfinite(previous)):
             previous = np.zeros(n)
+        self._last_speed = speed
 
-        # With a command latency, the commands already sent move the robot first: plan from where they lead.
-        if s.latency_steps:
-            q = q + previous * s.dt_s * s.latency_steps
-        kin = self.robot.kinematics(q)
-        rcm_vec = self.robot.rcm_error(kin)
-        rcm_now = float(np.linalg.norm(rcm_vec))
-        um = 1e6  # every length row and cost is in micrometres
-        v_lim = self.robot.v_limit
-        per_step = kin.tip_jacobian * (um * s.dt_s) * v_lim[None, :]  # µm of tip travel per step per unit z
-        step_um = speed * s.dt_s * um  # one step of travel at the speed limit
-        tip_steps = _kron(self._lower_steps, per_step)  # (3N x nB): tip displacement after each step
-        tip_ends = _kron(self._lower_ends, per_step)
-        weights = np.full(horizon, s.tracking_weight)
-        weights[-1] += s.terminal_weight
-        w_rows = np.repeat(weights, 3) / step_um**2
+        lin = self._linearization(q, previous, speed)
+        kin, per_step, tip_steps, step_um = lin.kin, lin.per_step, lin.tip_steps, lin.step_um
+        um, v_lim, rcm_now, end_steps = 1e6, self.robot.v_limit, lin.rcm_now, lin.end_steps
         # A far reference is pulled in to 1.5 horizons of travel: same direction, same full-speed motion,
         # but a cost whose scale does not grow with the distance (which would stall the solver).
         offsets = (target - kin.tip_m) * um
         lengths = np.linalg.norm(offsets, axis=1, keepdims=True)
         offsets = offsets * np.minimum(1.0, 1.5 * horizon * step_um / np.maximum(lengths, 1e-12))
         residual = offsets.reshape(-1)
-        weighted = tip_steps.T * w_rows
-        hessian = 2.0 * weighted @ tip_steps + self._regularizer
-        offset = np.zeros(self.n_var)
-        offset[:n] = previous / v_lim
-        gradient = -2.0 * weighted @ residual - 2.0 * s.smoothness_weight * self._difference.T @ offset
-
-        # RCM: two components perpendicular to the shaft, hard within the margin, and pulled to zero.
-        axis = kin.shaft_axis
-        helper = np.array([0.0, 1.0, 0.0]) if abs(axis[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        n1 = _cross(axis, helper)
-        n1 /= np.linalg.norm(n1)
-        normals = np.vstack([n1, _cross(axis, n1)])
-        rcm_step = (normals @ self.robot.rcm_jacobian(kin)) * (um * s.dt_s) * v_lim[None, :]
-        c_now = normals @ rcm_vec * um
-        rcm_steps = _kron(self._lower_steps, rcm_step)
-        c_all = np.tile(c_now, horizon)
-        hessian += 2.0 * s.rcm_weight * rcm_steps.T @ rcm_steps
-        gradient += 2.0 * s.rcm_weight * rcm_steps.T @ c_all
-        bound = s.rcm_tolerance_m * s.rcm_margin / math.sqrt(2.0) * um
-        end_steps = (self._block_ends + 1)[:, None]
-        rcm_allow = np.maximum(bound, np.abs(c_now)[None, :] - end_steps * s.rcm_recovery_m_per_step * um).reshape(-1)
-        c_rep = np.tile(c_now, len(self.blocks))
+        gradient = -2.0 * lin.weighted @ residual - lin.smooth_gradient
+        gradient += lin.rcm_gradient
+        hessian = lin.hessian
         # Path (plane / line): hard within a small band and pulled to zero; unused rows are unbounded.
         path_normals = np.zeros((2, 3))
         n_path = request.path.normals.shape[0]
@@ -272,6 +352,7 @@ class RcmMpc:
         path_step = path_normals @ per_step
         if n_path:
             path_steps = _kron(self._lower_steps, path_step)
+            hessian = hessian.copy()  # the linearization's stays as it was, for the next request
             hessian += 2.0 * s.path_weight * path_steps.T @ path_steps
             gradient += 2.0 * s.path_weight * path_steps.T @ np.tile(path_dev, horizon)
         # A tip off its path returns at most 1 µm a step, and never faster than the lateral speed allowance.
@@ -297,23 +378,15 @@ class RcmMpc:
             ws_min[2] = max(ws_min[2], request.floor_z_m)
         ws_lo = np.tile((np.minimum(ws_min, kin.tip_m) - kin.tip_m) * um, len(self.blocks))
         ws_hi = np.tile((np.maximum(ws_max, kin.tip_m) - kin.tip_m) * um, len(self.blocks))
-        # Acceleration between blocks: a block change of m steps may change velocity by a·dt per step.
-        gaps = np.r_[1.0, 0.5 * (np.array(self.blocks[:-1]) + np.array(self.blocks[1:]))]
-        accel = (gaps[:, None] * (self.robot.a_limit * s.dt_s / v_lim)[None, :]).reshape(-1)
-        accel_lo, accel_hi = -accel.copy(), accel.copy()
-        accel_lo[:n] += previous / v_lim
-        accel_hi[:n] += previous / v_lim
-        q_lo = np.tile(np.minimum(self.robot.q_lower - q, 0.0) / (v_lim * s.dt_s), len(self.blocks))
-        q_hi = np.tile(np.maximum(self.robot.q_upper - q, 0.0) / (v_lim * s.dt_s), len(self.blocks))
 
         c_mat, lower_b, upper_b, r = self._c_mat, self._lower_b, self._upper_b, self._row_slices
-        c_mat[r["rcm"]] = _kron(self._lower_ends, rcm_step)
-        c_mat[r["speed"]] = _kron(np.eye(len(self.blocks)), speed_frame @ per_step)
-        c_mat[r["workspace"]] = tip_ends
+        c_mat[r["rcm"]] = lin.rcm_rows
+        c_mat[r["speed"]] = _kron(self._block_eye, speed_frame @ per_step)
+        c_mat[r["workspace"]] = lin.tip_ends
         c_mat[r["path"]] = _kron(self._lower_ends, path_step)
-        lower_b[r["rcm"]], upper_b[r["rcm"]] = -rcm_allow - c_rep, rcm_allow - c_rep
-        lower_b[r["joint"]], upper_b[r["joint"]] = q_lo, q_hi
-        lower_b[r["accel"]], upper_b[r["accel"]] = accel_lo, accel_hi
+        lower_b[r["rcm"]], upper_b[r["rcm"]] = lin.rcm_lower, lin.rcm_upper
+        lower_b[r["joint"]], upper_b[r["joint"]] = lin.q_lo, lin.q_hi
+        lower_b[r["accel"]], upper_b[r["accel"]] = lin.accel_lo, lin.accel_hi
         lower_b[r["speed"]], upper_b[r["speed"]] = -speed_bound, speed_bound
         lower_b[r["workspace"]], upper_b[r["workspace"]] = ws_lo, ws_hi
         lower_b[r["path"]], upper_b[r["path"]] = -path_allow - p_rep, path_allow - p_rep

@@ -50,7 +50,8 @@ class Executive:
                  entries: Callable[[], dict], frame_rate_hz: float, lockstep: bool = True,
                  state_timeout_s: float = 5.0,
                  on_tick: Callable[[int, RobotState, RobotCommand | None, dict], None] | None = None,
-                 abort_root: py_trees.behaviour.Behaviour | None = None, abort_budget_s: float = 20.0) -> None:
+                 abort_root: py_trees.behaviour.Behaviour | None = None, abort_budget_s: float = 20.0,
+                 on_state: Callable[[RobotState], None] | None = None) -> None:
         self.root = root
         self.link = link
         self.robot = robot
@@ -60,6 +61,9 @@ class Executive:
         self.frame_period_s = 1.0 / frame_rate_hz
         self.lockstep = lockstep
         self.state_timeout_s = state_timeout_s
+        # Work that needs only the state (the MPC's linearization), run before the frame is awaited: in
+        # lockstep the device publishes the state first, so this overlaps the frame's transfer.
+        self.on_state = on_state
         self.on_tick = on_tick  # e.g. the recorder: (tick, state, command sent, entries) after every tick
         self.abort_root = abort_root
         self.abort_budget_s = abort_budget_s
@@ -128,6 +132,8 @@ class Executive:
         """
         state = self._next_state(last_seq, self.state_timeout_s)
         self.robot.begin_tick(state)
+        if self.on_state is not None:
+            self.on_state(state)
         frame = self._frame_for(state)
         if frame is not None and frame.seq > self._last_frame_seq:
             self._last_frame_seq = frame.seq

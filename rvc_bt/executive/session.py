@@ -20,6 +20,7 @@ from rvc_bt.errors import UsageError
 from rvc_bt.executive.context import Context
 from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.executive.goal_picker import on_a_vein, pick_goal
+from rvc_bt.executive.mpc_prepare import PrepareMpc
 from rvc_bt.executive.perception_pipeline import PerceptionPipeline
 from rvc_bt.executive.robot_link import RobotLink
 from rvc_bt.executive.runner import Executive, RunOutcome
@@ -169,7 +170,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
         snapshots = SnapshotStream(options.tree.root, link.publish_snapshot, trial_id, options.tree.name)
         executive = Executive(options.tree.root, link, robot, pipeline, snapshots, context.entries,
                               frame_rate_hz=camera.frame_rate_hz, lockstep=not options.realtime,
-                              abort_root=options.tree.abort, on_tick=on_tick)
+                              abort_root=options.tree.abort, on_tick=on_tick, on_state=PrepareMpc(mpc, robot))
         outcome = executive.run(options.max_duration_s)
         metrics: dict[str, Any] = {}
         if truth is not None:
