@@ -10,6 +10,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+import pytest
 import zenoh
 
 from rvc_bt.bench.latency import LatencyProbe
@@ -108,3 +109,30 @@ def test_unparsed_arrivals_are_bounded_when_no_tick_runs() -> None:
     for seq in range(100):
         probe._on_frame(_sample(seq))
     assert len(probe._pending) <= 64
+
+
+class FakeFrameSubscriber:
+    """Our TypedSubscriber's arrival hook slot, as the probe uses it."""
+
+    def __init__(self) -> None:
+        self.on_arrival: Any = None
+
+
+def test_attach_stamps_in_the_links_own_frame_subscriber_and_close_unhooks() -> None:
+    """The arrival is the executive's own first sight of the frame, not a second subscriber's (which
+    could run after the executive had already woken on it); close() leaves the link as it was."""
+    frames = FakeFrameSubscriber()
+    link = SimpleNamespace(frames=frames, session=None, keys=None)
+    context = SimpleNamespace(robot=SimpleNamespace(sent_perf_s=None), perception=SimpleNamespace(frame=None),
+                              puncture_detector=None)
+    probe = LatencyProbe()
+    on_tick = probe.attach(link, context, "trial")
+    assert frames.on_arrival is not None
+    arrived = time.perf_counter()
+    frames.on_arrival(arrived, _sample(4).payload)
+    context.perception.frame = _frame(4)
+    context.robot.sent_perf_s = arrived + 0.002
+    on_tick(1, STATE, None, {})
+    assert probe.plain_ms == [pytest.approx(2.0)]
+    probe.close()
+    assert frames.on_arrival is None

@@ -202,6 +202,33 @@ def test_a_raising_callback_is_counted_and_does_not_stop_delivery(
         assert sub.callback_errors == 1 and sub.errors == 0
 
 
+def test_the_arrival_hook_runs_before_decoding_and_sees_garbage_too(
+        pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """`on_arrival` stamps a sample before the subscriber copies or decodes it (what `bench latency`
+    measures from), for every sample; a raising hook is counted and decoding goes on."""
+    a, b = pair
+    key = Keys().estop
+    arrivals: list[tuple[float, bool, bytes]] = []
+    with TypedSubscriber(b, key, EStop) as sub, TypedPublisher(a, key) as pub:
+        def hook(stamp: float, payload: zenoh.ZBytes) -> None:
+            arrivals.append((stamp, sub.latest() is None, payload.to_bytes()))
+            if len(arrivals) == 2:
+                raise RuntimeError("hook bug")
+
+        sub.on_arrival = hook
+        time.sleep(0.2)
+        before = time.perf_counter()
+        pub.put(EStop(True, "pedal", 1.0))
+        assert sub.wait_for(lambda m: m.stamp_s == 1.0, 5.0) is not None
+        pub.put_raw(b"junk")
+        pub.put(EStop(False, "pedal", 2.0))
+        assert sub.wait_for(lambda m: m.stamp_s == 2.0, 5.0) is not None
+    assert len(arrivals) == 3
+    assert before <= arrivals[0][0] and arrivals[0][1]  # stamped before the first message was stored
+    assert arrivals[1][2] == b"junk"
+    assert sub.callback_errors == 1 and sub.errors == 1 and sub.received == 2
+
+
 def test_wait_for_times_out_and_close_wakes_it(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
     _, b = pair
     sub = TypedSubscriber(b, Keys().robot_state, RobotState)

@@ -1,11 +1,13 @@
 """`bench_latency`: frame arrival → command published, inside one executive process, with and without a
 puncture-CNN inference in the tick.
 
-`LatencyProbe` stamps each frame as it arrives on the executive's Zenoh session (its own subscriber) and
-ends the interval at the stamp `RobotLink.flush` takes right after the command of the tick that first
-processed that frame was published (`RobotLink.sent_perf_s`), read from the Executive's `on_tick` hook.
-Work the loop does after the command (snapshot, hooks, GC) is therefore not counted, as the device no
-longer waits for it. A tick ran the CNN when the puncture detector's `update` was called in it.
+`LatencyProbe` stamps each frame as it arrives, first thing in the executive's frame subscriber
+(`TypedSubscriber.on_arrival`, before the payload is copied or decoded: a second subscriber's callback
+could run after the executive had already woken on the frame, and stamp it late), and ends the interval
+at the stamp `RobotLink.flush` takes right after the command of the tick that first processed that frame
+was published (`RobotLink.sent_perf_s`), read from the Executive's `on_tick` hook. Work the loop does
+after the command (snapshot, hooks, GC) is therefore not counted, as the device no longer waits for it.
+A tick ran the CNN when the puncture detector's `update` was called in it.
 """
 
 from __future__ import annotations
@@ -52,14 +54,16 @@ class LatencyProbe:
         self._pending: list[tuple[float, Any]] = []  # (arrival, payload) from the Zenoh thread, not yet parsed
         self._lock = threading.Lock()
         self._sub: Any = None
+        self._frames: Any = None  # the link's frame subscriber whose on_arrival this probe set
         self._context: Any = None
         self._counter: _CountedDetector | None = None
         self._last_seq = -1
         self._last_calls = 0
 
     def attach(self, link: Any, context: Any, _trial_id: str) -> Any:
-        """The run_trial `attach` hook: subscribe to frames on the trial's session; return `on_tick`."""
-        self.listen(link.session, link.keys)
+        """The run_trial `attach` hook: stamp arrivals in the link's frame subscriber; return `on_tick`."""
+        self._frames = link.frames
+        link.frames.on_arrival = self._on_arrival
         self._context = context
         if context.puncture_detector is not None:
             self._counter = _CountedDetector(context.puncture_detector)
@@ -67,14 +71,17 @@ class LatencyProbe:
         return self.on_tick
 
     def listen(self, session: zenoh.Session, keys: Keys) -> None:
+        """Stamp frames with a subscriber of the probe's own (when no executive's link is at hand)."""
         self._sub = session.declare_subscriber(keys.frame, self._on_frame)
 
     def _on_frame(self, sample: zenoh.Sample) -> None:
-        """Stamp the arrival and keep the payload; reading its seq (a copy of the whole image) waits until
-        after the command (`on_tick`), so the probe adds nothing to the path it measures."""
-        now = time.perf_counter()
+        self._on_arrival(time.perf_counter(), sample.payload)
+
+    def _on_arrival(self, arrived_perf_s: float, payload: Any) -> None:
+        """Keep the stamp and the payload; reading its seq (a copy of the whole image) waits until after
+        the command (`on_tick`), so the probe adds nothing to the path it measures."""
         with self._lock:
-            self._pending.append((now, sample.payload))
+            self._pending.append((arrived_perf_s, payload))
             del self._pending[:-_MAX_PENDING]
 
     def _file_pending(self) -> None:
@@ -110,6 +117,9 @@ class LatencyProbe:
             (self.cnn_ms if cnn else self.plain_ms).append((end - arrived) * 1e3)
 
     def close(self) -> None:
+        if self._frames is not None:
+            self._frames.on_arrival = None
+            self._frames = None
         if self._sub is not None:
             self._sub.undeclare()
             self._sub = None

@@ -56,6 +56,8 @@ class TypedSubscriber(Generic[M]):
 
     `on_message` runs on a Zenoh thread: keep it short and thread-safe. Counters: `received` (good
     messages), `errors` (payloads that did not decode; `last_error` holds the latest), `callback_errors`.
+    `on_arrival(perf_counter_s, payload)`, when set, runs first, before the payload is even copied: the
+    earliest moment this process sees a sample (what `bench latency` stamps a frame's arrival with).
     """
 
     def __init__(self, session: zenoh.Session, key: str, kind: type[M],
@@ -74,10 +76,19 @@ class TypedSubscriber(Generic[M]):
         self._warn = _RateLimitedLog()
         self._warn_callback = _RateLimitedLog()
         self._closed = False
+        self.on_arrival: Callable[[float, zenoh.ZBytes], None] | None = None
         self._sub = session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         # Runs on a Zenoh thread: nothing may escape from here.
+        arrival = self.on_arrival
+        if arrival is not None:
+            try:
+                arrival(time.perf_counter(), sample.payload)
+            except Exception as exc:
+                with self._lock:
+                    self.callback_errors += 1
+                self._warn_callback.warning("arrival hook raised", key=self.key, error=repr(exc))
         try:
             message = decode(sample.payload.to_bytes(), self.kind)
         except Exception as exc:  # decode never raises; to_bytes may
