@@ -52,6 +52,7 @@ class Context:
     goal_px: tuple[float, float] | None = None  # from --goal or the tree; the console's arrive on `goals`
     latest_goal: Any = None  # callable returning the newest console Goal or None
     perception: PerceptionState = field(default_factory=PerceptionState)
+    _kinematics: tuple[Any, Kinematics] | None = field(default=None, repr=False)  # (state, its kinematics)
     shared: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -60,8 +61,17 @@ class Context:
         return 0.0 if state is None else state.stamp_s
 
     def kinematics(self) -> Kinematics:
-        """Kinematics at the latest measured configuration."""
-        return self.model.kinematics(self.robot.q)
+        """Kinematics at the latest measured configuration: computed once per state (skills, conditions and
+        the perception prior of one tick share it; its arrays are read-only so no caller can change it)."""
+        state = self.robot.state
+        cached = self._kinematics
+        if state is not None and cached is not None and cached[0] is state:
+            return cached[1]
+        kin = self.model.kinematics(self.robot.q)
+        for value in vars(kin).values():
+            value.setflags(write=False)
+        self._kinematics = (state, kin)
+        return kin
 
     def console_goal(self) -> Goal | None:
         return self.latest_goal() if callable(self.latest_goal) else None

@@ -26,7 +26,10 @@ class PerceptionPipeline:
     def prior(self, state: RobotState) -> TipPrior:
         """Where the robot's kinematics says the tip is, and which way its tip segment points, in pixels."""
         ctx = self.context
-        kin = ctx.model.kinematics(np.asarray(state.q, dtype=float))
+        if getattr(ctx.robot, "state", None) is state:  # this tick's state: the tick's shared kinematics
+            kin = ctx.kinematics()
+        else:
+            kin = ctx.model.kinematics(np.asarray(state.q, dtype=float))
         uv = ctx.calibration.project(kin.tip_m)
         return TipPrior((float(uv[0]), float(uv[1])), ctx.calibration.direction(kin.tip_m - kin.elbow_m))
 
