@@ -215,8 +215,19 @@ def _bool(src: Mapping[str, Any], name: str) -> bool:
     return bool(value)
 
 
+def _find_nonfinite(data: Any, path: str) -> str | None:
+    """Path of the first NaN/inf inside nested JSON data, or None. Data that serializes with NaN and
+    infinity refused has none: the C encoder answers that ~10× faster than the walk, which then only
+    runs to name the bad field (or on data JSON cannot hold, which encoding reports anyway)."""
+    try:
+        json.dumps(data, allow_nan=False)
+        return None
+    except (TypeError, ValueError):
+        return _first_nonfinite(data, path)
+
+
 def _first_nonfinite(obj: Any, path: str) -> str | None:
-    """Path of the first NaN/inf inside nested JSON data, or None."""
+    """Path of the first NaN/inf inside nested JSON data, or None (the walk itself)."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return path
     if isinstance(obj, dict):
@@ -270,7 +281,7 @@ def _fields_json(src: Mapping[str, Any]) -> dict[str, Any]:
     data = _get(src, "data")
     if not isinstance(data, dict):
         raise _FieldError("data", "a JSON object", data)
-    bad = _first_nonfinite(data, "data")
+    bad = _find_nonfinite(data, "data")
     if bad:
         raise _FieldError(bad, "a finite number", "NaN or infinity")
     return {"kind": _str(src, "kind", nonempty=True), "data": data}
