@@ -12,6 +12,7 @@ Not the place for tissue contact (sim/tissue.py) or for Zenoh (sim/server.py).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -285,6 +286,15 @@ class SimRobot:
         self.limits.position += int(np.count_nonzero(at_limit))
         dq = np.where(at_limit, 0.0, dq)
         self.q, self.dq = q_clipped, dq
+
+    def clone(self) -> SimRobot:
+        """A copy that steps on its own (SimRig.clone): what a step edits in place (the limit counters,
+        the per-sender rejections) is copied; the rest is shared, as a step replaces it (q, dq, the needle
+        cache, accepted commands) or never changes it (spec, description, model)."""
+        twin = copy.copy(self)
+        twin.limits = copy.copy(self.limits)
+        twin._foreign_by_sender = dict(self._foreign_by_sender)
+        return twin
 
     def needle(self) -> NeedlePoints:
         """Nominal needle points at the current q (holder = shaft frame origin); computed once per q."""

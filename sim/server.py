@@ -140,13 +140,9 @@ class SimRig:
         robot model and vein geometry (the renderer's reuse cache is keyed by every input of the drawing,
         so whatever it holds the pixels are the same), and the last step's results (physics, tip, eye
         offset, the robot's needle points and accepted commands), which a step replaces, never edits."""
-        robot, tissue = self.robot, self.tissue
-        shared: tuple[object, ...] = (
-            self.scene, self.camera, self.renderer, self.motion, robot.spec, robot.description, robot.model,
-            tissue.scene, tissue.params, tissue.eye, tissue._veins, tissue.vein_stiffness_n_m,
-            tissue._bow_sides, self._physics, self._tip_m, self._offset_m, robot._needle_cache,
-            robot._pending, robot._active)
-        return copy.deepcopy(self, {id(obj): obj for obj in shared if obj is not None})
+        twin = copy.copy(self)
+        twin.robot, twin.tissue, twin.metrics = self.robot.clone(), self.tissue.clone(), self.metrics.clone()
+        return twin
 
     def scene_info(self, n_goals: int) -> dict[str, Any]:
         """Vein geometry and goal candidates for evaluation (the sim_control "scene" reply)."""

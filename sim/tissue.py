@@ -23,6 +23,7 @@ Deterministic for a seed (per-vein stiffness randomized ±20 %). Not the place f
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -209,6 +210,14 @@ class TissueModel:
         self._tip: Array | None = None
         self._axis_xy: Array | None = None
         self._skid_m = 0.0
+
+    def clone(self) -> TissueModel:
+        """A copy that steps on its own (SimRig.clone): the contact (whose `damaged` flag a step sets) is
+        copied; geometry, stiffnesses and bow sides are shared, and the arrays a step replaces, never edits."""
+        twin = copy.copy(self)
+        if self._contact is not None:
+            twin._contact = copy.copy(self._contact)
+        return twin
 
     # -- helpers --------------------------------------------------------------------------------------
 

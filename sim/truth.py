@@ -38,6 +38,10 @@ class TruthMetrics:
     max_rcm_error_m: float = 0.0
     max_force_n: float = 0.0
 
+    def clone(self) -> TruthMetrics:
+        """A copy that updates on its own: the counts dict copied, every other field is a number."""
+        return TruthMetrics(**{**vars(self), "counts": dict(self.counts)})
+
     def update(self, nominal_eye_m: Array, physics: TissueStep, stamp_s: float, rcm_error_m: float) -> None:
         """Fold in one step: events first (so travel starts counting at the event step), then travel."""
         z = float(nominal_eye_m[2])

@@ -10,7 +10,7 @@ import pytest
 
 from rvc_bt.errors import UsageError
 from sim.motion import EyeMotion
-from sim.robot import SimRobot
+from sim.robot import LimitCounters, SimRobot
 
 DT = 1.0 / 60.0
 
@@ -257,3 +257,19 @@ def test_submit_late_refuses_a_queued_command(robot: SimRobot) -> None:
     robot.step(0.0)  # command 0 is now the active one
     with pytest.raises(RuntimeError, match="already queued"):
         robot.submit_late(z_cmd(1, -1e-3), 0.0)
+
+
+def test_a_clone_steps_without_touching_the_original(robot: SimRobot) -> None:
+    """SimRig.clone (pipelining): limit counters and per-sender rejections a copy's steps add in place
+    stay in the copy."""
+    assert robot.submit(s_cmd("executive", 0, 0.0))
+    robot.step(0.0)
+    before = robot_view(robot)
+    twin = robot.clone()
+    assert twin.submit(s_cmd("executive", 1, -1.0))  # far past the velocity limit: clipped and counted
+    twin.step(1 / 60)
+    twin.step(2 / 60)  # one step of device latency: it acts now
+    assert not twin.submit(s_cmd("intruder", 2, 0.0))
+    assert twin.limits.velocity > 0 and twin._foreign_by_sender == {"intruder": 1}
+    assert robot_view(robot) == before
+    assert robot.limits == LimitCounters() and robot._foreign_by_sender == {}

@@ -265,3 +265,24 @@ def test_retracting_over_the_vein_flank_never_builds_force_or_punctures() -> Non
     forces = [s.force_n for s in back]
     assert all(b <= a + 1e-12 for a, b in itertools.pairwise(forces)), "force grew while retracting"
     assert back[-1].state == "free" and back[-1].force_n == 0.0
+
+
+def test_a_clone_steps_without_touching_the_original() -> None:
+    """SimRig.clone (pipelining) steps a copy; what a step edits in place (the contact's damage flag)
+    must not reach the original, which may be published instead of the copy."""
+    model = tissue()
+    x = 1e-3
+    z_ret = float(EyeGeometry().retina_height_m(x, 0.0))
+    k_s = k_series(model.params.retina_stiffness_n_m)
+    path = vertical(x, z_ret + 10e-6, z_ret - 3e-3 / k_s - 5e-6, step=0.25e-6)
+    first = [model.step(p, stamp_s=i / 60.0) for i, p in enumerate(path[:60])]
+    assert model.state == "retina_contact" and not events_of(first, "tissue_damage")
+    before = (model.state, model._contact.damaged if model._contact else None, model._tip.copy())
+    twin = model.clone()
+    later = [twin.step(p, stamp_s=(60 + i) / 60.0) for i, p in enumerate(path[60:])]
+    assert events_of(later, "tissue_damage") and twin._contact is not None and twin._contact.damaged
+    assert (model.state, model._contact.damaged if model._contact else None) == before[:2]
+    assert np.array_equal(model._tip, before[2])
+    # and the original then steps exactly as the copy did
+    again = [model.step(p, stamp_s=(60 + i) / 60.0) for i, p in enumerate(path[60:])]
+    assert [(s.state, s.force_n, len(s.events)) for s in again] == [(s.state, s.force_n, len(s.events)) for s in later]

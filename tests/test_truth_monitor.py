@@ -41,3 +41,19 @@ def test_records_events_and_garbage_are_read_back_in_order() -> None:
         publisher.close()
         viewer.close()
         device.close()
+
+
+def test_truth_metrics_clone_counts_on_its_own() -> None:
+    """SimRig.clone: events counted by a copy's steps stay in the copy."""
+    import numpy as np
+
+    from sim.tissue import TissueEvent, TissueStep
+    from sim.truth import TruthMetrics
+
+    metrics = TruthMetrics()
+    twin = metrics.clone()
+    event = TissueEvent("contact", 0.5, (0.0, 0.0, 0.0), 0, 0.0)
+    step = TissueStep(tip_m=np.zeros(3), state="contact", force_n=1e-3, vein=0, events=(event,), indentation=None)
+    twin.update(np.zeros(3), step, 0.5, 1e-6)
+    assert twin.counts["contact"] == 1 and twin.first_contact_s == 0.5
+    assert metrics.counts["contact"] == 0 and metrics.first_contact_s is None and metrics.max_force_n == 0.0
