@@ -159,7 +159,7 @@ def _get(src: Mapping[str, Any], name: str) -> Any:
 
 def _int(src: Mapping[str, Any], name: str, minimum: int | None = None) -> int:
     value = _get(src, name)
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if type(value) is not int and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
         raise _FieldError(name, "an integer", value)
     if minimum is not None and value < minimum:
         raise _FieldError(name, f"an integer >= {minimum}", value)
@@ -168,6 +168,8 @@ def _int(src: Mapping[str, Any], name: str, minimum: int | None = None) -> int:
 
 def _real(value: Any) -> float | None:
     """`value` as a float if it is a finite real number (not a bool), else None."""
+    if type(value) is float:  # the common case, without the ABC check below (~1 µs a number)
+        return value if math.isfinite(value) else None
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return None
     out = float(value)
