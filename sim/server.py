@@ -324,11 +324,16 @@ class SimServer:
     # -- publishing -------------------------------------------------------------------------------------
 
     def _publish(self, out: StepOutput) -> None:
-        """Truth, state, frame, in that order. Caller holds `_lock`."""
+        """Lockstep: truth, state, frame, in that order (the small state first: docs/sim.md). Real time:
+        the frame first, as a camera's frame is already there when a real-time executive ticks on the
+        state and takes the latest frame. Caller holds `_lock`."""
+        if self.config.realtime and out.frame is not None:
+            self._pub_frame.put(out.frame)
+            self._last_frame = out.frame
         self._pub_truth.put(out.truth)
         self._pub_state.put(out.state)
         self._last_state = out.state
-        if out.frame is not None:
+        if not self.config.realtime and out.frame is not None:
             self._pub_frame.put(out.frame)
             self._last_frame = out.frame
         self._last_publish_s = time.monotonic()

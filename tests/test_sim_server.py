@@ -430,6 +430,15 @@ def test_each_step_publishes_truth_then_state_then_its_frame() -> None:
         assert keys[:3] == ["truth", "state", "frame"]  # step 0 too
 
 
+def test_in_real_time_the_frame_goes_before_its_state() -> None:
+    """A real-time executive ticks on each state and takes the latest frame: the step's frame must be
+    there already, or perception would run one control step behind the camera."""
+    server = OfflineServer(SimConfig(seed=3, realtime=True))
+    server._open()
+    server._publish(server.rig.initial(0.0))
+    assert [key for key, _ in server.log] == ["frame", "truth", "state"]
+
+
 def zenoh_run(pipeline: bool, monkeypatch: pytest.MonkeyPatch, steps: int) -> tuple[list[str], ...]:
     """The descent to puncture over Zenoh (an e-stop, a foreign and a stale command, expired deadlines on
     the way) against `python -m sim` with pipelining on or off: frame digests, truth, states, statuses."""
