@@ -52,3 +52,28 @@ def test_latency_probe_times_frames_to_commands_with_and_without_the_cnn() -> No
     plain, cnn = out["frame_to_command_ms"], out["frame_to_command_cnn_ms"]
     assert plain["n"] > 100 and 0 < plain["median"] < 33.0  # one frame period
     assert cnn["n"] >= 5 and cnn["median"] > plain["median"]  # an inference costs time
+
+
+def test_bench_latency_runs_three_eyes_unless_told(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`--trials` defaults per bench: 200 eyes for trials and soak, 3 one after another for latency (one
+    trial's ~240 frames make its p99 the third-largest sample)."""
+    import argparse
+
+    import rvc_bt.bench.latency as latency
+    from rvc_bt.commands import bench
+
+    seen: list[tuple[int, int]] = []
+
+    def fake(seed: int, _tree: Path, trials: int = 1) -> dict:
+        seen.append((seed, trials))
+        empty = {"n": 0, "median": None}
+        return {"frame_to_command_ms": empty, "frame_to_command_cnn_ms": empty}
+
+    monkeypatch.setattr(latency, "bench_latency", fake)
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    assert bench.run(parser.parse_args(["latency", "--seed", "4"])) == 0
+    assert bench.run(parser.parse_args(["latency", "--trials", "7"])) == 0
+    assert seen == [(4, 3), (0, 7)]
+    assert parser.parse_args(["trials"]).trials is None  # resolved to DEFAULT_TRIALS by run()
+    assert bench.DEFAULT_TRIALS == 200

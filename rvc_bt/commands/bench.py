@@ -8,6 +8,8 @@ from pathlib import Path
 from typing import Any
 
 NAME = "bench"
+DEFAULT_TRIALS = 200
+DEFAULT_LATENCY_EYES = 3
 HELP = "benchmarks: mpc (controller), sim (simulator speed), trials, latency, soak (memory over many trials)"
 
 
@@ -18,7 +20,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--procedures", type=int, default=5, help="mpc: number of randomized procedures")
     parser.add_argument("--horizon", type=int, default=10, help="mpc: horizon length in control steps")
     parser.add_argument("--duration", type=float, default=10.0, help="sim: simulated seconds to run")
-    parser.add_argument("--trials", type=int, default=200, help="trials: number of simulated eyes")
+    parser.add_argument("--trials", type=int, default=None,
+                        help=f"trials, soak: number of simulated eyes (default {DEFAULT_TRIALS}); latency: eyes run "
+                             f"one after another (default {DEFAULT_LATENCY_EYES}: ~{DEFAULT_LATENCY_EYES * 240} "
+                             "frames, so the p99 is not just the third-largest of one trial's ~240)")
     parser.add_argument("--tree", type=Path, default=Path("trees/cannulation.yaml"),
                         help="trials/latency: the tree to run (default trees/cannulation.yaml)")
     parser.add_argument("--motion", help="trials: eye motion AMPLITUDE_UM,FREQ_HZ")
@@ -58,14 +63,15 @@ def run(args: argparse.Namespace) -> int:
     elif args.which == "trials":
         from rvc_bt.bench.trials import bench_trials, trials_ok, trials_table
 
-        summary = bench_trials(args.trials, args.seed, args.tree, args.motion, args.out, workers=args.workers,
+        trials = DEFAULT_TRIALS if args.trials is None else args.trials
+        summary = bench_trials(trials, args.seed, args.tree, args.motion, args.out, workers=args.workers,
                                record=not args.no_record)
         print(trials_table(summary))
         ok = trials_ok(summary)
     elif args.which == "soak":
         from rvc_bt.bench.soak import soak
 
-        summary = soak(args.trials, args.seed, args.tree)
+        summary = soak(DEFAULT_TRIALS if args.trials is None else args.trials, args.seed, args.tree)
         rss = summary["rss_mb"]
         print(f"Soak: {summary['trials']} trials in one process, {summary['successes']} succeeded, "
               f"{summary['recordings_readable']} recordings readable, {len(summary['recordings_lost'])} lost; "
@@ -75,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         from rvc_bt.bench.latency import bench_latency
 
-        summary = bench_latency(args.seed, args.tree)
+        summary = bench_latency(args.seed, args.tree, DEFAULT_LATENCY_EYES if args.trials is None else args.trials)
         _print_stat("frame_to_command_ms", summary["frame_to_command_ms"], "ms")
         _print_stat("with CNN", summary["frame_to_command_cnn_ms"], "ms")
         ok = True
