@@ -1,8 +1,9 @@
 """Navigate: planar visual servoing of the detected tip onto the goal pixel, at the current height.
 
-With `height_mm` set, the tip first moves to that height above the nominal retina (by kinematics if
-the defocused tip cannot be found yet; `max_lost_frames` counts from that height on) (rvc_bt.model.eye: the
-eye model a planner uses as a prior; contact detection, not this height, decides where the vein is).
+With `height_mm` set, the tip first moves to that height above the nominal retina under the start or
+under the goal, whichever is higher (by kinematics if the defocused tip cannot be found yet;
+`max_lost_frames` counts from that height on) (rvc_bt.model.eye: the eye model a planner uses as a
+prior; contact detection, not this height, decides where the vein is).
 Each new frame gives the error between the goal and the tracked tip; the calibration turns it into a
 robot-frame XY correction of where the tip was when that frame was taken, and the MPC drives there on the
 horizontal plane (the paper: "the needle-tip is aligned with the clicked goal"). Success when the error
@@ -26,7 +27,8 @@ DESCENT_BAND_M = 20e-6  # "at the navigation height" within this
 
 class NavigateParams(PluginParams):
     height_mm: float | None = Field(None, ge=0.15, le=3.0,
-                                    description="navigate at this height above the nominal retina (mm); "
+                                    description="navigate at this height above the nominal retina (mm), "
+                                                "under the start or the goal, whichever is higher; "
                                                 "default: the current height")
     tolerance_px: float = Field(0.3, gt=0, le=20, description="goal reached within this image error (px)")
     speed_mm_s: float = Field(1.0, gt=0, le=3.0, description="tip speed limit while navigating (mm/s)")
@@ -54,6 +56,7 @@ class Navigate(Skill):
         else:
             retina_m = float(EyeGeometry().retina_height_m(kin.tip_m[0], kin.tip_m[1]))
             self._height_m = retina_m + self.params.height_mm * 1e-3
+            self._clear_goal(ctx.shared.get("goal_px"))
         self._plane = PathConstraint.plane(np.array([0.0, 0.0, self._height_m]), np.array([0.0, 0.0, 1.0]))
         self._target_xy = kin.tip_m[:2].copy()
         self._last_frame_seq = ctx.perception.tip_frame_seq
@@ -62,6 +65,20 @@ class Navigate(Skill):
         self._rejected = 0
         self._accepted: tuple[np.ndarray, np.ndarray] | None = None
         self._started_s = ctx.now_s
+        self._goal_seen = ctx.shared.get("goal_px")
+
+    def _clear_goal(self, goal_px: object) -> None:
+        """Raise the plane to `height_mm` above the nominal retina under the goal when that lies higher than
+        under the start. The retina is a bowl (2 mm off its axis it is ~0.18 mm higher), and along the
+        straight way there the highest retina is at one end, so the whole way keeps the clearance."""
+        if self.params.height_mm is None or goal_px is None:
+            return
+        goal_xy = self.context.calibration.unproject(np.asarray(goal_px, dtype=float))
+        retina_m = float(EyeGeometry().retina_height_m(goal_xy[0], goal_xy[1]))
+        needed_m = retina_m + self.params.height_mm * 1e-3
+        if needed_m > self._height_m:
+            self._height_m = needed_m
+            self._plane = PathConstraint.plane(np.array([0.0, 0.0, needed_m]), np.array([0.0, 0.0, 1.0]))
 
     def _update_target(self) -> float | None:
         """Fold a new tip estimate into the target; returns the image error (px) or None."""
@@ -71,6 +88,9 @@ class Navigate(Skill):
             return None
         self._last_frame_seq = p.tip_frame_seq
         goal = ctx.shared.get("goal_px")
+        if goal is not None and goal != self._goal_seen:  # a new goal (the console): clear it too
+            self._goal_seen = goal
+            self._clear_goal(goal)
         if p.tip is None or p.tip.uv_px is None or goal is None:
             self._lost += 1
             self._settled = 0
