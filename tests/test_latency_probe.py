@@ -136,3 +136,26 @@ def test_attach_stamps_in_the_links_own_frame_subscriber_and_close_unhooks() -> 
     assert probe.plain_ms == [pytest.approx(2.0)]
     probe.close()
     assert frames.on_arrival is None
+
+
+def test_a_second_trial_does_not_match_its_frames_to_the_first_trials_stamps() -> None:
+    """Seqs restart with each trial's device: an arrival the first trial never used (seq 5) must not
+    become the arrival of the second trial's frame 5 (seen: a 3.2 s 'latency' in a 3-eye bench)."""
+    probe = LatencyProbe()
+    context = SimpleNamespace(robot=SimpleNamespace(sent_perf_s=None), perception=SimpleNamespace(frame=None),
+                              puncture_detector=None)
+    first = SimpleNamespace(frames=FakeFrameSubscriber(), session=None, keys=None)
+    probe.attach(first, context, "trial-1")
+    first.frames.on_arrival(time.perf_counter() - 3.0, _sample(5).payload)  # never ticked on
+    context.perception.frame = _frame(4)
+    context.robot.sent_perf_s = time.perf_counter()
+    probe.on_tick(1, STATE, None, {})  # files seq 5's arrival, matches nothing
+    probe.close()
+    second = SimpleNamespace(frames=FakeFrameSubscriber(), session=None, keys=None)
+    on_tick = probe.attach(second, context, "trial-2")
+    arrived = time.perf_counter()
+    second.frames.on_arrival(arrived, _sample(5).payload)
+    context.perception.frame = _frame(5)
+    context.robot.sent_perf_s = arrived + 0.002
+    on_tick(1, STATE, None, {})
+    assert probe.plain_ms == [pytest.approx(2.0)]

@@ -61,7 +61,16 @@ class LatencyProbe:
         self._last_calls = 0
 
     def attach(self, link: Any, context: Any, _trial_id: str) -> Any:
-        """The run_trial `attach` hook: stamp arrivals in the link's frame subscriber; return `on_tick`."""
+        """The run_trial `attach` hook: stamp arrivals in the link's frame subscriber; return `on_tick`.
+
+        Called once per trial: frame seqs start again with each trial's device, so what the last trial
+        left (arrivals never matched to a tick) is forgotten here, or a new frame would match an old stamp.
+        """
+        with self._lock:
+            self._pending = []
+        self._arrivals = {}
+        self._last_seq = -1
+        self._last_calls = 0
         self._frames = link.frames
         link.frames.on_arrival = self._on_arrival
         self._context = context
