@@ -69,3 +69,27 @@ def test_without_a_goal_yet_the_start_height_is_used(robot: RobotModel) -> None:
     skill, ctx = _navigate(robot, None)
     start = ctx.kinematics().tip_m
     assert skill._height_m == pytest.approx(float(EyeGeometry().retina_height_m(start[0], start[1])) + 0.25e-3)
+
+
+def test_a_held_back_tracker_frame_on_the_goal_does_not_count_as_settled(robot: RobotModel) -> None:
+    """Eye 90072: the tip stuck on a vein, the tracker reported three predictions sitting on the goal,
+    and Navigate stopped 3.4 px off. Measurements on the goal settle; held-back predictions do not."""
+    from rvc_bt.perception.tip_tracker import TipEstimate
+
+    skill, ctx = _navigate(robot, (330.0, 240.0))
+    p = ctx.perception
+    p.frame_q = tuple(robot.neutral())
+
+    def feed(seq: int, held: bool) -> None:
+        p.tip = TipEstimate((330.0, 240.0), (1.0, 0.0), 0.9, "tracking", 60.0, held=held)
+        p.tip_frame_seq = seq
+        skill._update_target()
+
+    for seq in range(3):
+        feed(seq, held=True)
+    assert skill._settled == 0
+    for seq in range(3, 6):
+        feed(seq, held=False)
+    assert skill._settled == 3
+    feed(6, held=True)
+    assert skill._settled == 0

@@ -214,3 +214,19 @@ def test_a_vein_edge_under_the_tip_does_not_pull_the_estimate(seed: int) -> None
     assert len(errors) >= 20
     assert max(errors) <= 2.0, sorted(errors)[-5:]
     assert float(np.percentile(errors, 95)) <= 0.9, sorted(errors)[-5:]
+
+
+def test_a_held_back_jump_is_marked_as_a_prediction() -> None:
+    """What the filter reports instead of a jump it does not believe yet is flagged `held`, so a consumer
+    can tell a prediction from a measurement (Navigate does not settle on one)."""
+    tracker = TipTracker()
+    for k in range(10):
+        out = tracker._consistent(TipEstimate((300.0 + k, 200.0), (1.0, 0.0), 0.9, "tracking", 60.0),
+                                  np.array([300.0 + k, 200.0]))
+        assert not out.held
+    jump = tracker._consistent(TipEstimate((318.0, 200.0), (1.0, 0.0), 0.9, "tracking", 60.0),
+                               np.array([310.0, 200.0]))
+    assert jump.held and jump.uv_px is not None and abs(jump.uv_px[0] - 310.0) < 1.0
+    confirmed = tracker._consistent(TipEstimate((319.0, 200.0), (1.0, 0.0), 0.9, "tracking", 60.0),
+                                    np.array([311.0, 200.0]))
+    assert not confirmed.held

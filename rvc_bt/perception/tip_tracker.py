@@ -46,6 +46,7 @@ class TipEstimate:
     confidence: float
     state: TipState
     contrast: float = 0.0  # ridge height over the background, grey levels
+    held: bool = False  # the frame's measurement was held back as a jump: uv_px is the filter's prediction
 
     @property
     def visible(self) -> bool:
@@ -173,7 +174,7 @@ class TipTracker:
             self.held_frames += 1
             predicted = prior_uv + self._offset
             return TipEstimate((float(predicted[0]), float(predicted[1])), estimate.axis_uv,
-                               estimate.confidence * 0.5, estimate.state, estimate.contrast)
+                               estimate.confidence * 0.5, estimate.state, estimate.contrast, held=True)
         self._held, self._held_count = None, 0
         gain = predicted_var / (predicted_var + measured_var)
         self._offset = self._offset + gain * innovation

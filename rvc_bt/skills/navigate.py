@@ -115,7 +115,9 @@ class Navigate(Skill):
         seen_xy = ctx.calibration.unproject(ctx.calibration.project(tip_then) + error)
         self._target_xy = np.asarray(seen_xy, dtype=float)
         err_px = float(np.hypot(*error))
-        self._settled = self._settled + 1 if err_px <= self.params.tolerance_px else 0
+        # A held-back frame (the tracker reports its prediction, not what it saw) never counts as settled:
+        # a tip stuck on tissue is exactly when the prediction and the image part ways.
+        self._settled = self._settled + 1 if err_px <= self.params.tolerance_px and not p.tip.held else 0
         ctx.shared["nav_error_px"] = round(err_px, 3)
         return err_px
 
