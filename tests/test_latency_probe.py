@@ -54,7 +54,7 @@ STATE = RobotState(seq=0, stamp_s=0.0, q=(0.0,), dq=(0.0,), mode="ok")
 
 def test_the_interval_ends_when_the_command_was_sent_not_when_the_hook_runs() -> None:
     probe, context = _probe()
-    probe._on_frame(_sample(3))
+    probe._on_arrival(time.perf_counter(), _sample(3).payload)
     time.sleep(0.01)
     context.perception.frame = _frame(3)
     context.robot.sent_perf_s = time.perf_counter()
@@ -66,9 +66,10 @@ def test_the_interval_ends_when_the_command_was_sent_not_when_the_hook_runs() ->
 
 def test_a_repeated_frame_does_not_restart_the_clock() -> None:
     probe, context = _probe()
-    probe._on_frame(_sample(5))
+    probe._on_arrival(time.perf_counter(), _sample(5).payload)
     time.sleep(0.03)
-    probe._on_frame(_sample(5))  # the device republishes its last frame while the executive is busy
+    # the device republishes its last frame while the executive is busy
+    probe._on_arrival(time.perf_counter(), _sample(5).payload)
     context.perception.frame = _frame(5)
     context.robot.sent_perf_s = time.perf_counter()
     probe.on_tick(1, STATE, None, {})
@@ -77,7 +78,7 @@ def test_a_repeated_frame_does_not_restart_the_clock() -> None:
 
 def test_each_frame_counts_once_and_ticks_without_a_new_frame_count_nothing() -> None:
     probe, context = _probe()
-    probe._on_frame(_sample(1))
+    probe._on_arrival(time.perf_counter(), _sample(1).payload)
     context.perception.frame = _frame(1)
     context.robot.sent_perf_s = time.perf_counter()
     probe.on_tick(1, STATE, None, {})
@@ -87,7 +88,7 @@ def test_each_frame_counts_once_and_ticks_without_a_new_frame_count_nothing() ->
 
 def test_a_tick_that_ran_the_cnn_is_counted_apart() -> None:
     probe, context = _probe(FakeDetector())
-    probe._on_frame(_sample(1))
+    probe._on_arrival(time.perf_counter(), _sample(1).payload)
     context.perception.frame = _frame(1)
     context.puncture_detector.update(None, (0.0, 0.0))
     context.robot.sent_perf_s = time.perf_counter()
@@ -97,7 +98,7 @@ def test_a_tick_that_ran_the_cnn_is_counted_apart() -> None:
 
 def test_a_malformed_payload_is_skipped() -> None:
     probe, context = _probe()
-    probe._on_frame(_sample(None))
+    probe._on_arrival(time.perf_counter(), _sample(None).payload)
     context.perception.frame = _frame(1)
     context.robot.sent_perf_s = time.perf_counter()
     probe.on_tick(1, STATE, None, {})
@@ -107,7 +108,7 @@ def test_a_malformed_payload_is_skipped() -> None:
 def test_unparsed_arrivals_are_bounded_when_no_tick_runs() -> None:
     probe, _ = _probe()
     for seq in range(100):
-        probe._on_frame(_sample(seq))
+        probe._on_arrival(time.perf_counter(), _sample(seq).payload)
     assert len(probe._pending) <= 64
 
 

@@ -19,11 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import zenoh
-
 from rvc_bt.stats import summarize
 from rvc_bt.transport.codec import PREFIX_BYTES, RobotCommand, RobotState
-from rvc_bt.transport.keys import Keys
 
 _PREFIX = struct.Struct("<4sHHI")
 _MAX_PENDING = 64  # frames stamped but not yet parsed (only grows if no tick runs)
@@ -53,7 +50,6 @@ class LatencyProbe:
         self._arrivals: dict[int, float] = {}  # frame seq → first arrival (perf_counter); main thread only
         self._pending: list[tuple[float, Any]] = []  # (arrival, payload) from the Zenoh thread, not yet parsed
         self._lock = threading.Lock()
-        self._sub: Any = None
         self._frames: Any = None  # the link's frame subscriber whose on_arrival this probe set
         self._context: Any = None
         self._counter: _CountedDetector | None = None
@@ -78,13 +74,6 @@ class LatencyProbe:
             self._counter = _CountedDetector(context.puncture_detector)
             context.puncture_detector = self._counter
         return self.on_tick
-
-    def listen(self, session: zenoh.Session, keys: Keys) -> None:
-        """Stamp frames with a subscriber of the probe's own (when no executive's link is at hand)."""
-        self._sub = session.declare_subscriber(keys.frame, self._on_frame)
-
-    def _on_frame(self, sample: zenoh.Sample) -> None:
-        self._on_arrival(time.perf_counter(), sample.payload)
 
     def _on_arrival(self, arrived_perf_s: float, payload: Any) -> None:
         """Keep the stamp and the payload; reading its seq (a copy of the whole image) waits until after
@@ -129,9 +118,6 @@ class LatencyProbe:
         if self._frames is not None:
             self._frames.on_arrival = None
             self._frames = None
-        if self._sub is not None:
-            self._sub.undeclare()
-            self._sub = None
 
     def summary(self) -> dict[str, Any]:
         return {"frame_to_command_ms": summarize(self.plain_ms), "frame_to_command_cnn_ms": summarize(self.cnn_ms)}

@@ -21,6 +21,7 @@ from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator,
 from rvc_bt.errors import DeviceError
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
 from rvc_bt.transport.codec import EStop, Frame, JsonMessage, RobotCommand, RobotState
+from rvc_bt.transport.frame_timing import frame_due, wait_frame_stamped
 from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
 
@@ -133,11 +134,10 @@ class SimClient:
     def frame_for(self, state: RobotState, timeout_s: float = 10.0) -> Frame | None:
         """The frame of `state`'s step when one is due (waited for: the device publishes a step's frame
         right after its state), else the latest frame; None when a due frame does not come in time."""
-        phase = state.stamp_s * FRAME_RATE_HZ
-        if abs(phase - round(phase)) >= 1e-6:
+        if not frame_due(state.stamp_s, FRAME_RATE_HZ):
             with self._lock:
                 return self.last_frame
-        return self.frame_sub.wait_for(lambda f: f.stamp_s >= state.stamp_s - 1e-9, timeout_s)
+        return wait_frame_stamped(self.frame_sub, state.stamp_s, timeout_s)
 
     def wait_ready(self, timeout_s: float = 20.0) -> RobotState:
         """Block until the simulator's state arrives (it re-publishes every 0.2 s while waiting)."""

@@ -17,6 +17,7 @@ from rvc_bt.errors import DeviceError
 from rvc_bt.model.description import RobotDescription
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
 from rvc_bt.transport.codec import CameraInfo, EStop, Frame, Goal, JsonMessage, RobotState
+from rvc_bt.transport.frame_timing import wait_frame_stamped
 from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
 
@@ -76,7 +77,7 @@ class DeviceLink:
 
     def wait_frame(self, min_stamp_s: float, timeout_s: float) -> Frame | None:
         """Block until a frame stamped at or after `min_stamp_s` arrives; None on timeout."""
-        return self.frames.wait_for(lambda f: f.stamp_s >= min_stamp_s - 1e-9, timeout_s)
+        return wait_frame_stamped(self.frames, min_stamp_s, timeout_s)
 
     def publish_snapshot(self, data: dict) -> None:
         self.snapshots.put(JsonMessage(kind="snapshot", data=data))

@@ -23,6 +23,7 @@ from rvc_bt.executive.robot_link import RobotLink
 from rvc_bt.executive.snapshot import SnapshotStream
 from rvc_bt.log import get_logger
 from rvc_bt.transport.codec import Frame, RobotCommand, RobotState
+from rvc_bt.transport.frame_timing import frame_due
 
 _log = get_logger("executive")
 
@@ -58,7 +59,7 @@ class Executive:
         self.on_frame = on_frame
         self.snapshots = snapshots
         self.entries = entries
-        self.frame_period_s = 1.0 / frame_rate_hz
+        self.frame_rate_hz = frame_rate_hz
         self.lockstep = lockstep
         self.state_timeout_s = state_timeout_s
         # Work that needs only the state (the MPC's linearization), run before the frame is awaited: in
@@ -75,8 +76,7 @@ class Executive:
     def _frame_for(self, state: RobotState) -> Frame | None:
         """The frame that belongs to this state: in lockstep wait for it when one is due."""
         if self.lockstep:
-            phase = state.stamp_s / self.frame_period_s
-            if abs(phase - round(phase)) < 1e-6:
+            if frame_due(state.stamp_s, self.frame_rate_hz):
                 return self.link.wait_frame(state.stamp_s, self.state_timeout_s)
             return None
         return self.link.frames.latest()
