@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from rvc_bt.errors import UsageError
 from sim.noise import NoiseBank, illumination_gain, mix_hash
 from sim.render_fundus import build_background, build_illumination
+from sim.render_kernels import shade_needle, shade_shadow
 from sim.render_tube import BlurLaw, TubePiece, TubeRaster, clip_segment, render_bands
 from sim.scene import EyeScene
 
@@ -184,8 +185,12 @@ class MicroscopeRenderer:
             if needle.indentation is not None:
                 self._draw_indentation(scene, needle, offset)
             chain = self._needle_chain(needle)  # shared by the shadow and the needle
-            self._draw_shadow(scene, chain, offset)
-            self._draw_needle(scene, chain, needle.tip_in_lumen)
+            shadow_layer = self._shadow_layer(chain, offset)
+            if shadow_layer is not None:
+                self._composite(scene, *shadow_layer, over=False)
+            needle_layer = self._needle_layer(chain, needle.tip_in_lumen)
+            if needle_layer is not None:
+                self._composite(scene, *needle_layer, over=True)
             self._scene_key, self._scene_frame = key, scene
         gain = illumination_gain(self.scene.appearance, frame_index)
         frame = np.asarray(cv2.multiply(scene, self._illumination, scale=gain / 255.0), np.uint8)
@@ -241,7 +246,8 @@ class MicroscopeRenderer:
             left -= seg[i]
         return chain
 
-    def _draw_needle(self, frame: NDArray[np.uint8], chain: list[_ChainPiece], in_lumen: bool) -> None:
+    def _needle_layer(self, chain: list[_ChainPiece], in_lumen: bool) -> tuple[NDArray[np.uint8], int, int] | None:
+        """The needle as a premultiplied BGRA uint8 layer (layer, x0, y0), or None when out of view."""
         cam = self.camera
         s = cam.px_per_m
         pieces = []
@@ -256,28 +262,15 @@ class MicroscopeRenderer:
                       cam.depth_of_field_m / 2.0, cam.max_defocus_sigma_px)
         brightness = self.scene.appearance.needle_brightness
 
-        def shade(ras: TubeRaster) -> NDArray[np.float32]:
-            lat = ras.lateral
-            body = 0.42 + 0.58 * np.sqrt(np.maximum(1.0 - lat * lat, 0.0))
-            spec = np.exp(-((lat + 0.3) / 0.22) ** 2)
-            grey = (150.0 * body * ras.tone + 95.0 * spec) * brightness
-            colour = grey[..., None] * _METAL_BGR
-            alpha = ras.coverage
-            if in_lumen:
-                hidden = np.clip((LUMEN_HIDDEN_M - ras.aux) / 10e-6, 0.0, 1.0)  # soft 10 µm transition
-                colour = colour + hidden[..., None] * (_BLOOD_BGR - colour) * 0.85
-                alpha = alpha * (1.0 - 0.7 * hidden)
-            layer = np.empty((*alpha.shape, 4), np.float32)
-            layer[..., :3] = colour * alpha[..., None]
-            layer[..., 3] = alpha * 255.0  # every channel in grey levels, for uint8 compositing
-            return layer
+        def shade(ras: TubeRaster, weight: NDArray[np.float32]) -> NDArray[np.float32]:
+            return shade_needle(ras.coverage, ras.lateral, ras.tone, ras.aux, weight, brightness, _METAL_BGR,
+                                in_lumen, LUMEN_HIDDEN_M, _BLOOD_BGR)
 
-        rendered = render_bands(pieces, law, shade, self._clip_lo, self._clip_hi)
-        if rendered is not None:
-            self._composite(frame, *rendered, over=True)
+        return render_bands(pieces, law, shade, self._clip_lo, self._clip_hi)
 
-    def _draw_shadow(self, frame: NDArray[np.uint8], chain: list[_ChainPiece],
-                     offset: NDArray[np.float64]) -> None:
+    def _shadow_layer(self, chain: list[_ChainPiece],
+                      offset: NDArray[np.float64]) -> tuple[NDArray[np.uint8], int, int] | None:
+        """The needle's soft shadow as a 1-channel darkening layer (layer, x0, y0), or None when too faint."""
         look, cam = self.scene.appearance, self.camera
         s = cam.px_per_m
         light = np.asarray(look.light_offset_per_height, np.float64)
@@ -298,16 +291,14 @@ class MicroscopeRenderer:
                                         float(strength[i]), float(strength[i + 1]),
                                         cap0=True, cap1=not (db == 0.0 and i == n_sub - 1)))
         if not pieces:
-            return
+            return None
         law = BlurLaw(SHADOW_BASE_SIGMA_PX, look.shadow_sigma_px_per_mm * 1e3, 0.0, 0.0, cam.max_defocus_sigma_px)
 
-        def shade(ras: TubeRaster) -> NDArray[np.float32]:
+        def shade(ras: TubeRaster, weight: NDArray[np.float32]) -> NDArray[np.float32]:
             # aux carries the shadow strength, interpolated along each piece; in grey levels like the needle.
-            return (ras.coverage * ras.aux * np.float32(255.0))[..., None].astype(np.float32)
+            return shade_shadow(ras.coverage, ras.aux, weight)
 
-        rendered = render_bands(pieces, law, shade, self._clip_lo, self._clip_hi)
-        if rendered is not None:
-            self._composite(frame, *rendered, over=False)
+        return render_bands(pieces, law, shade, self._clip_lo, self._clip_hi)
 
     def _draw_indentation(self, frame: NDArray[np.uint8], needle: NeedleRenderState,
                           offset: NDArray[np.float64]) -> None:

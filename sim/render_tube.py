@@ -17,9 +17,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.render_kernels import accumulate_level, band_sigma, blur_levels, rasterize_tubes
+
 F32 = NDArray[np.float32]
 U8 = NDArray[np.uint8]
 STACK_SIGMAS_PX = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
+_STACK = np.array(STACK_SIGMAS_PX, np.float64)
 
 
 @dataclass(frozen=True)
@@ -157,93 +160,21 @@ def pieces_bbox(pieces: list[TubePiece], margin_px: float) -> tuple[float, float
     return min(xs) - margin_px, min(ys) - margin_px, max(xs) + margin_px, max(ys) + margin_px
 
 
+def piece_table(pieces: list[TubePiece]) -> NDArray[np.float64]:
+    """The (n, 13) float64 table of `pieces` that the compiled rasterizer reads (PIECE_COLUMNS order)."""
+    return np.array([(pc.p0[0], pc.p0[1], pc.p1[0], pc.p1[1], pc.r0, pc.r1, pc.q0, pc.q1, pc.aux0, pc.aux1,
+                      float(pc.cap0), float(pc.cap1), pc.tone) for pc in pieces], np.float64).reshape(-1, 13)
+
+
 def rasterize(pieces: list[TubePiece], x0: int, y0: int, w: int, h: int, reach_px: float = 1e9) -> TubeRaster:
     """Coverage and interpolated attributes of the union of `pieces` over the ROI [y0:y0+h, x0:x0+w].
 
     Each piece is evaluated only within `reach_px` of its surface; pixels farther from every piece get
     the largest q of all pieces (they only matter as blur halos, which are empty that far out).
     """
-    # In-place ufuncs with out= throughout: these ROIs are small, so temporaries and np.clip's Python
-    # wrapper cost more than the arithmetic. (Same operations in the same order: byte-identical results.)
-    best_sd = np.full((h, w), np.inf, np.float32)
-    coverage = np.zeros((h, w), np.float32)
-    lateral = np.zeros((h, w), np.float32)
-    q = np.full((h, w), max(max(pc.q0, pc.q1) for pc in pieces), np.float32)
-    aux = np.zeros((h, w), np.float32)
-    tone = np.zeros((h, w), np.float32)
-    first = True
-    grow = reach_px + 1.0
-    for pc in pieces:
-        bx0 = min(pc.p0[0] - pc.r0, pc.p1[0] - pc.r1, pc.p0[0] + pc.r0, pc.p1[0] + pc.r1) - grow
-        bx1 = max(pc.p0[0] - pc.r0, pc.p1[0] - pc.r1, pc.p0[0] + pc.r0, pc.p1[0] + pc.r1) + grow
-        by0 = min(pc.p0[1] - pc.r0, pc.p1[1] - pc.r1, pc.p0[1] + pc.r0, pc.p1[1] + pc.r1) - grow
-        by1 = max(pc.p0[1] - pc.r0, pc.p1[1] - pc.r1, pc.p0[1] + pc.r0, pc.p1[1] + pc.r1) + grow
-        cx0, cy0 = max(math.floor(bx0) - x0, 0), max(math.floor(by0) - y0, 0)
-        cx1, cy1 = min(math.ceil(bx1) - x0 + 1, w), min(math.ceil(by1) - y0 + 1, h)
-        if cx1 <= cx0 or cy1 <= cy0:
-            continue
-        sl = (slice(cy0, cy1), slice(cx0, cx1))
-        gx = np.arange(x0 + cx0, x0 + cx1, dtype=np.float32)[None, :]
-        gy = np.arange(y0 + cy0, y0 + cy1, dtype=np.float32)[:, None]
-        dx, dy = pc.p1[0] - pc.p0[0], pc.p1[1] - pc.p0[1]
-        length = max(math.hypot(dx, dy), 1e-3)
-        ux, uy = dx / length, dy / length
-        ax, ay = gx - np.float32(pc.p0[0]), gy - np.float32(pc.p0[1])
-        along = ax * np.float32(ux) + ay * np.float32(uy)
-        lat = ax * np.float32(-uy) + ay * np.float32(ux)
-        t = along * np.float32(1.0 / length)
-        np.maximum(t, 0.0, out=t)
-        np.minimum(t, 1.0, out=t)
-        r = t * np.float32(pc.r1 - pc.r0)
-        r += np.float32(pc.r0)
-        # Distance to the axis, or to a capped end beyond it; an uncapped end is cut flat by end_cov.
-        if pc.cap0 or pc.cap1:
-            clipped = np.maximum(along, 0.0) if pc.cap0 else along.copy()
-            if pc.cap1:
-                np.minimum(clipped, length, out=clipped)
-            excess = np.subtract(along, clipped, out=clipped)
-            dist = lat * lat
-            dist += np.multiply(excess, excess, out=excess)
-        else:
-            dist = lat * lat  # no caps: no excess (lat² + 0 is lat²)
-        np.sqrt(dist, out=dist)
-        cov = r - dist
-        cov += 0.5
-        np.maximum(cov, 0.0, out=cov)
-        np.minimum(cov, 1.0, out=cov)
-        if not pc.cap0:
-            end = along + 0.5
-            np.maximum(end, 0.0, out=end)
-            np.minimum(end, 1.0, out=end)
-            cov *= end
-        if not pc.cap1:
-            end = np.float32(length + 0.5) - along
-            np.maximum(end, 0.0, out=end)
-            np.minimum(end, 1.0, out=end)
-            cov *= end
-        sd = np.subtract(dist, r, out=dist)
-        lat_n = np.maximum(r, 0.5)
-        np.divide(lat, lat_n, out=lat_n)
-        np.maximum(lat_n, -1.0, out=lat_n)
-        np.minimum(lat_n, 1.0, out=lat_n)
-        q_t = t * np.float32(pc.q1 - pc.q0)
-        q_t += np.float32(pc.q0)
-        aux_t = np.multiply(t, np.float32(pc.aux1 - pc.aux0), out=t)
-        aux_t += np.float32(pc.aux0)
-        if first:  # nothing drawn yet: no nearest-piece contest
-            first = False
-            best_sd[sl], coverage[sl], lateral[sl], q[sl], aux[sl] = sd, cov, lat_n, q_t, aux_t
-            tone[sl] = np.float32(pc.tone)
-            continue
-        win = sd < best_sd[sl]
-        np.copyto(best_sd[sl], sd, where=win)
-        np.copyto(lateral[sl], lat_n, where=win)
-        np.copyto(q[sl], q_t, where=win)
-        np.copyto(aux[sl], aux_t, where=win)
-        np.copyto(tone[sl], np.float32(pc.tone), where=win)
-        cov_view = coverage[sl]
-        np.maximum(cov_view, cov, out=cov_view)
-    return TubeRaster(coverage, lateral, q, aux, tone, best_sd)
+    q_fill = np.float32(max(max(pc.q0, pc.q1) for pc in pieces))
+    return TubeRaster(*rasterize_tubes(piece_table(pieces), int(x0), int(y0), int(w), int(h), float(reach_px),
+                                       q_fill))
 
 
 def _blur_uniform(layer: F32, sigma_px: float) -> F32:
@@ -265,52 +196,29 @@ def _blur_uniform(layer: F32, sigma_px: float) -> F32:
     return np.asarray(big, np.float32).reshape(layer.shape)
 
 
-def _level_coordinate(sigma_px: F32) -> F32:
-    """Continuous index into STACK_SIGMAS_PX: linear below 1 px, log2 above."""
-    s = np.asarray(sigma_px, np.float32)
-    return np.where(s < 1.0, s, 1.0 + np.log2(np.maximum(s, 1.0))).astype(np.float32)
-
-
 def blur_variable(layer: F32, sigma_px: F32) -> F32:
-    """Blur a (h, w, c) layer so each pixel sees about its own sigma."""
-    level = _level_coordinate(sigma_px)
-    np.maximum(level, 0.0, out=level)  # in place: np.clip's wrapper costs more than these small arrays
-    np.minimum(level, len(STACK_SIGMAS_PX) - 1.0, out=level)
-    lo, hi = math.floor(float(level.min())), math.ceil(float(level.max()))
+    """Blur a (h, w, c) layer so each pixel sees about its own sigma: a blend of its two nearest stack levels."""
+    level, used = blur_levels(np.ascontiguousarray(sigma_px, np.float32), _STACK)
     out = np.zeros_like(layer)
-    for k in range(lo, hi + 1):
-        weight = np.subtract(level, np.float32(k))
-        np.abs(weight, out=weight)
-        np.subtract(1.0, weight, out=weight)
-        np.maximum(weight, 0.0, out=weight)
-        np.minimum(weight, 1.0, out=weight)
-        if not weight.any():
-            continue
-        out += _blur_uniform(layer, STACK_SIGMAS_PX[k]) * weight[..., None]
+    for k in np.flatnonzero(used):
+        accumulate_level(out, np.ascontiguousarray(_blur_uniform(layer, STACK_SIGMAS_PX[k])), level, int(k))
     return out
 
 
-Shader = Callable[[TubeRaster], F32]
+# (raster, band weight) -> premultiplied (h, w, c) layer already multiplied by the weight
+Shader = Callable[[TubeRaster, F32], F32]
 # (downscale factor, lowest sigma, highest sigma) of each band; neighbours cross-fade over FADE_PX.
 BANDS = ((1, 0.0, 3.0), (4, 2.0, 1e9))
 FADE_PX = (2.0, 3.0)
 ROI_ALIGN = 2  # _blur_uniform pads odd sizes itself; even sizes avoid that copy
 
 
-def _sharp_weight(sigma_px: F32) -> F32:
-    """Weight of the full-resolution band: 1 below FADE_PX[0], 0 above FADE_PX[1]."""
-    weight = np.subtract(np.float32(FADE_PX[1]), sigma_px)
-    np.divide(weight, np.float32(FADE_PX[1] - FADE_PX[0]), out=weight)
-    np.maximum(weight, 0.0, out=weight)
-    return np.minimum(weight, 1.0, out=weight)
-
-
 def render_bands(pieces: list[TubePiece], law: BlurLaw, shader: Shader,
                  view_lo: tuple[float, float], view_hi: tuple[float, float]) -> tuple[U8, int, int] | None:
     """Render the tube as one full-resolution uint8 layer (layer, x0, y0): sharp parts at full res, blurry at 1/4.
 
-    The shader turns a raster into a premultiplied (h, w, c) layer; its output is blurred per pixel by
-    `law` and cross-faded between bands, whose layers are summed (exact for a cross-fade) before anyone
+    The shader turns a raster and the band's cross-fade weight into a premultiplied (h, w, c) layer; that is
+    blurred per pixel by `law`, and the bands' layers are summed (exact for a cross-fade) before anyone
     composites them. None when nothing of the tube is visible.
     """
     layers = _band_layers(pieces, law, shader, view_lo, view_hi)
@@ -341,21 +249,18 @@ def _band_layers(pieces: list[TubePiece], law: BlurLaw, shader: Shader, view_lo:
                             ((pc.p1[0] + 0.5) / f - 0.5, (pc.p1[1] + 0.5) / f - 0.5),
                             pc.r0 / f, pc.r1 / f, pc.q0, pc.q1, pc.aux0, pc.aux1, pc.cap0, pc.cap1, pc.tone)
                   for pc in band]
-        sigma_max = min(float(law.sigma(np.array([q for pc in band for q in (pc.q0, pc.q1)])).max()), hi)
+        # sigma grows with |q − centre|, so the farthest q gives the band's largest sigma
+        q_far = max((q for pc in band for q in (pc.q0, pc.q1)), key=lambda q: abs(q - law.centre))
+        sigma_max = min(float(law.sigma(q_far)), hi)
         x_lo, y_lo, x_hi, y_hi = pieces_bbox(scaled, 3.0 * sigma_max / f + 2.0)
         x0, y0 = math.floor(x_lo), math.floor(y_lo)
         w = -(-(math.ceil(x_hi) - x0 + 1) // ROI_ALIGN) * ROI_ALIGN
         h = -(-(math.ceil(y_hi) - y0 + 1) // ROI_ALIGN) * ROI_ALIGN
         ras = rasterize(scaled, x0, y0, w, h, reach_px=3.0 * sigma_max / f + 2.0)
-        sigma = law.sigma(ras.q)
-        weight = _sharp_weight(sigma) if factor == 1 else 1.0 - _sharp_weight(sigma)
-        layer = shader(ras) * weight[..., None]
-        if factor == 1:
-            layer = blur_variable(layer, sigma)
-        else:
-            # Rasterizing at 1/f and upsampling bilinearly already blurs by about 0.5·f px.
-            low_sigma = np.sqrt(np.maximum(sigma * sigma - np.float32(0.25 * f * f), 0.0)) / np.float32(f)
-            layer = blur_variable(layer, low_sigma.astype(np.float32))
+        # Rasterizing at 1/f and upsampling bilinearly already blurs by about 0.5·f px: band_sigma takes it off.
+        blur_sigma, weight = band_sigma(ras.q, law.base_px, law.per_unit_px, law.centre, law.dead, law.cap_px,
+                                        factor, FADE_PX[0], FADE_PX[1])
+        layer = blur_variable(shader(ras, weight), blur_sigma)
         cropped = _crop_visible(layer, pad=1 if factor > 1 else 0)
         if cropped is None:
             continue

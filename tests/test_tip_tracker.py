@@ -163,20 +163,29 @@ def test_a_jump_back_along_the_needle_needs_many_frames_a_jump_forward_two() -> 
 
 def test_edge_fit_residuals_match_a_direct_least_squares_fit() -> None:
     """The closed-form 2×2 (centred) solution equals lstsq on the model h = c + (a + b(s − s0))Φ((s0 − s)/σ)."""
-    from rvc_bt.perception.tip_tracker import _edge_residuals, _erf
+    from rvc_bt.perception.tip_kernels import _erf, edge_residuals
 
     rng = np.random.default_rng(3)
     s = np.arange(20.0, 53.0)
     y = 60.0 * (s < 41.3) - 0.8 * (s - 41.3) * (s < 41.3) + 5.0 + rng.normal(0.0, 2.0, s.size)
     s0, sigmas = np.array([39.0, 41.5, 44.0]), np.array([0.7, 1.5, 3.0])
-    resid, coef = _edge_residuals(s, y, s0, sigmas)
+    resid, coef = edge_residuals(s, y, s0, sigmas)
     for k, centre in enumerate(s0):
         for j, sigma in enumerate(sigmas):
-            phi = 0.5 * (1.0 + _erf((centre - s) / sigma / math.sqrt(2.0)))
+            phi = np.array([0.5 * (1.0 + _erf(z)) for z in (centre - s) / sigma / math.sqrt(2.0)])
             design = np.column_stack([phi, (s - centre) * phi, np.ones_like(s)])
             best, rss, *_ = np.linalg.lstsq(design, y, rcond=None)
             assert coef[k, j] == pytest.approx(best[:2], rel=1e-6, abs=1e-6)
             assert resid[k, j] == pytest.approx(float(rss[0]), rel=1e-6)
+
+
+def test_edge_model_erf_is_within_its_bound_of_the_exact_error_function() -> None:
+    """The compiled Abramowitz–Stegun erf stays within 1.5e-7 of math.erf, odd, and 0 at 0."""
+    from rvc_bt.perception.tip_kernels import _erf
+
+    xs = np.linspace(-6.0, 6.0, 2001)
+    assert max(abs(_erf(float(x)) - math.erf(float(x))) for x in xs) < 1.5e-7
+    assert _erf(0.0) == 0.0 and _erf(-1.3) == -_erf(1.3)
 
 
 def _poses_over_veins(seed: int) -> list[NeedleRenderState]:

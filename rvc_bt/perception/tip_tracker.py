@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvc_bt.perception.needle_image import FloatImage, needle_channel, sample_strip
+from rvc_bt.perception.tip_kernels import edge_residuals, trace_ridge
 
 TipState = Literal["tracking", "acquired", "lost"]
 Array = NDArray[np.float64]
@@ -270,32 +271,11 @@ class TipTracker:
         if ahead >= cols.shape[0] or float((grid[:, ahead:] - edges[ahead:]).max()) < FOLLOW_SKIP_LEVEL * level:
             return None  # nothing bright anywhere ahead of the straight crossing: no bow to follow
         window = int(round(FOLLOW_MAX_SHIFT_PX / FOLLOW_T_STEP_PX))
-        columns: list[list[float]] = grid.T.tolist()  # plain floats: the trace is ~30 tiny scalar steps
-        edge_of: list[float] = edges.tolist()
-        n_rows = grid.shape[0]
-        half = s.level_fraction * level
-        row, slope = float(centre_row), 0.0
-        rows = np.empty(cols.shape[0])
-        traced = np.empty(cols.shape[0], np.float32)
-        for j, column in enumerate(columns):
-            guess = int(round(row + slope))
-            lo, hi = max(guess - window, 1), min(guess + window + 1, n_rows - 1)
-            if hi <= lo:
-                return None
-            k = max(range(lo, hi), key=column.__getitem__)
-            a, b, c = column[k - 1], column[k], column[k + 1]
-            den = a - 2.0 * b + c
-            sub = min(max(0.5 * (a - c) / den, -0.5), 0.5) if den < -1e-6 else 0.0
-            if b - edge_of[j] >= half:  # still on the needle: follow it
-                new_row = k + sub
-                slope = 0.5 * slope + 0.5 * (new_row - row) if j else 0.0
-                row = new_row
-            else:  # past the end: go on along the last direction
-                row += slope
-            rows[j] = row
-            r0 = min(max(int(math.floor(row)), 0), n_rows - 2)
-            f = row - r0
-            traced[j] = (1.0 - f) * column[r0] + f * column[r0 + 1] - edge_of[j]
+        rows, traced, complete = trace_ridge(np.ascontiguousarray(grid, np.float32),
+                                             np.ascontiguousarray(edges, np.float32), centre_row, window,
+                                             s.level_fraction * level)
+        if not complete:
+            return None
         profile = np.concatenate([height[:start], traced])
         found = _half_crossing(profile, int(round(straight_index)) + 4, s.level_fraction)
         if found is None or abs(found[0] - straight_index) <= FOLLOW_MIN_GAIN_PX:
@@ -463,7 +443,7 @@ def _fit_edge(height: NDArray[np.float32], crossing: float, defocused: bool = Fa
         return crossing, -1.0
     s = np.arange(lo, hi, dtype=np.float64)
     y = height[lo:hi].astype(np.float64)
-    resid, coef = _edge_residuals(s, y, crossing + coarse, _SIGMAS_PX[_COARSE_SIGMA_INDEX])
+    resid, coef = edge_residuals(s, y, crossing + coarse, _SIGMAS_PX[_COARSE_SIGMA_INDEX])
     k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
     if coef[k, j, 0] + coef[k, j, 1] * (s[0] - crossing - coarse[k]) <= 0:  # the ridge at the window's back
         return crossing, -1.0
@@ -471,7 +451,7 @@ def _fit_edge(height: NDArray[np.float32], crossing: float, defocused: bool = Fa
     at = int(_COARSE_SIGMA_INDEX[j])  # the fine pass tries its neighbours on the full σ grid
     sigmas = _SIGMAS_PX[max(at - 1, 0):at + 2]
     shifts = centre + _FINE_SHIFTS_PX
-    resid, _ = _edge_residuals(s, y, shifts, sigmas)
+    resid, _ = edge_residuals(s, y, shifts, sigmas)
     k, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
     best = float(shifts[k])
     if 0 < k < len(shifts) - 1:
@@ -481,38 +461,6 @@ def _fit_edge(height: NDArray[np.float32], crossing: float, defocused: bool = Fa
             step_px = float(_FINE_SHIFTS_PX[1] - _FINE_SHIFTS_PX[0])
             best += float(np.clip(0.5 * (left - right) / denom, -0.5, 0.5)) * step_px
     return best, float(sigmas[j])
-
-
-def _edge_residuals(s: Array, y: Array, s0: Array, sigmas: Array) -> tuple[Array, Array]:
-    """Residual sum of squares and the coefficients (a, b) of the edge model for every (s0, σ) pair.
-
-    The constant c is eliminated by centring (least squares with an intercept), which leaves a 2×2
-    system per pair, solved in closed form: the same fit as the 3×3 normal equations, ~2.5× faster.
-    """
-    z = (s0[:, None, None] - s[None, None, :]) / sigmas[None, :, None]  # (K, S, N)
-    phi = 0.5 * (1.0 + _erf(z * (1.0 / math.sqrt(2.0))))
-    ramp = (s[None, None, :] - s0[:, None, None]) * phi
-    yc = y - y.mean()
-    pc = phi - phi.mean(axis=-1, keepdims=True)
-    rc = ramp - ramp.mean(axis=-1, keepdims=True)
-    g00 = (pc * pc).sum(-1) + 1e-9
-    g01 = (pc * rc).sum(-1)
-    g11 = (rc * rc).sum(-1) + 1e-9
-    r0, r1 = pc @ yc, rc @ yc
-    det = g00 * g11 - g01 * g01
-    a = (r0 * g11 - r1 * g01) / det
-    b = (r1 * g00 - r0 * g01) / det
-    resid = float(yc @ yc) - (a * r0 + b * r1)
-    return resid, np.stack([a, b], axis=-1)
-
-
-def _erf(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Vectorized error function (Abramowitz–Stegun 7.1.26, |error| < 1.5e-7)."""
-    sign = np.sign(x)
-    a = np.abs(x)
-    t = 1.0 / (1.0 + 0.3275911 * a)
-    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
-    return np.asarray(sign * (1.0 - poly * np.exp(-a * a)), dtype=np.float64)
 
 
 def _half_crossing(height: NDArray[np.float32], prior_index: int, fraction: float) -> tuple[float, float] | None:
