@@ -11,6 +11,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from rvc_bt.perception.tip_kernels import strip_maps
+
 FloatImage = NDArray[np.float32]
 
 
@@ -27,8 +29,7 @@ def sample_strip(channel: FloatImage, origin_px: NDArray[np.float64], axis: NDAr
 
     Outside the image the border pixel repeats, so a strip may reach past an edge without failing.
     """
-    s_row, t_col = s_px[None, :], t_px[:, None]  # broadcast to (T, S) without meshgrid temporaries
-    map_x = (origin_px[0] + s_row * axis[0] + t_col * -axis[1]).astype(np.float32)
-    map_y = (origin_px[1] + s_row * axis[1] + t_col * axis[0]).astype(np.float32)
+    map_x, map_y = strip_maps(np.asarray(origin_px, np.float64), np.asarray(axis, np.float64),
+                              np.asarray(s_px, np.float32), np.asarray(t_px, np.float32))
     out = cv2.remap(channel, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return np.asarray(out, dtype=np.float32)

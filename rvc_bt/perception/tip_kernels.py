@@ -119,3 +119,76 @@ def trace_ridge(grid: NDArray[np.float32], edges: NDArray[np.float32], centre_ro
         f = row - r0
         traced[j] = (1.0 - f) * float(grid[r0, j]) + f * float(grid[r0 + 1, j]) - float(edges[j])
     return rows, traced, True
+
+
+@numba.njit(cache=True, nogil=True)
+def strip_maps(origin_px: Array, axis: Array, s_px: NDArray[np.float32],
+               t_px: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Remap coordinates (T, S) of the points origin + s·axis + t·normal (normal = axis turned +90°):
+    float64 sums rounded to float32, as the array expression gave."""
+    n_t, n_s = t_px.shape[0], s_px.shape[0]
+    map_x = np.empty((n_t, n_s), np.float32)
+    map_y = np.empty((n_t, n_s), np.float32)
+    ox, oy, ax, ay = origin_px[0], origin_px[1], axis[0], axis[1]
+    for i in range(n_t):
+        t = np.float64(t_px[i])
+        for j in range(n_s):
+            s = np.float64(s_px[j])
+            map_x[i, j] = ox + s * ax + t * -ay
+            map_y[i, j] = oy + s * ay + t * ax
+    return map_x, map_y
+
+
+@numba.njit(cache=True, nogil=True)
+def column_medians(a: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Median of each column of a (R, C) array (the mean of the two middle values for even R), as
+    np.median(a, axis=0) without its per-call overhead (~15 µs, several calls a frame)."""
+    n_cols = a.shape[1]
+    out = np.empty(n_cols, np.float32)
+    for j in range(n_cols):
+        out[j] = np.median(a[:, j])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def median_of(a: NDArray[np.float32]) -> float:
+    """Median of all of `a` (float32 arithmetic, as np.median), without np.median's per-call overhead."""
+    return float(np.median(a))
+
+
+@numba.njit(cache=True, nogil=True)
+def ridge_centre_line(back: NDArray[np.float32], half_width_px: int, s_first: int) -> tuple[float, float, int]:
+    """Least-squares line t = offset + slope·s through the ridge's sub-pixel peak row of each column of a
+    (T, S) strip section (columns at s = s_first, s_first + 1, ...; rows at t = row − half_width_px).
+
+    Columns whose brightest row is on the border are skipped; returns (offset, slope, columns used).
+    """
+    n_rows, n_cols = back.shape
+    xs = np.empty(n_cols)
+    ys = np.empty(n_cols)
+    m = 0
+    for j in range(n_cols):
+        r = 0
+        for i in range(1, n_rows):  # the first maximum, as np.argmax
+            if back[i, j] > back[r, j]:
+                r = i
+        if r == 0 or r == n_rows - 1:
+            continue
+        left, centre, right = back[r - 1, j], back[r, j], back[r + 1, j]
+        denom = left - np.float32(2.0) * centre + right
+        sub = np.float32(0.5) * (left - right) / denom if abs(denom) > 1e-6 else np.float32(0.0)
+        sub = min(max(sub, np.float32(-0.5)), np.float32(0.5))
+        xs[m] = float(j + s_first)
+        ys[m] = r + float(sub) - half_width_px
+        m += 1
+    if m == 0:
+        return 0.0, 0.0, 0
+    x_mean = xs[:m].mean()
+    y_mean = ys[:m].mean()
+    sxy, sxx = 0.0, 0.0
+    for k in range(m):
+        xc = xs[k] - x_mean
+        sxy += xc * (ys[k] - y_mean)
+        sxx += xc * xc
+    slope = sxy / max(sxx, 1e-12)
+    return y_mean - slope * x_mean, slope, m

@@ -24,7 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvc_bt.perception.needle_image import FloatImage, needle_channel, sample_strip
-from rvc_bt.perception.tip_kernels import edge_residuals, trace_ridge
+from rvc_bt.perception.tip_kernels import (
+    column_medians,
+    edge_residuals,
+    median_of,
+    ridge_centre_line,
+    trace_ridge,
+)
 
 TipState = Literal["tracking", "acquired", "lost"]
 Array = NDArray[np.float64]
@@ -217,9 +223,9 @@ class TipTracker:
         wide = sample_strip(roi, origin, axis, self._s, self._t)
         ridge = wide[s.half_width_px - 1:s.half_width_px + 2].mean(axis=0)  # the rows t = -1, 0, 1
         edge = np.concatenate([wide[:3], wide[-3:]], axis=0)
-        background = np.median(edge, axis=0)
+        background = column_medians(edge)
         # Pixel noise from neighbour differences along the strip: veins and shadow edges vary slowly there.
-        noise = float(1.4826 / math.sqrt(2.0) * np.median(np.abs(np.diff(edge, axis=1)))) + 0.5
+        noise = float(1.4826 / math.sqrt(2.0) * median_of(np.abs(np.diff(edge, axis=1)))) + 0.5
         height = ridge - background
         found = _half_crossing(height, s.back_px, s.level_fraction)
         if found is not None:  # again with the body window behind the first crossing, not the prior
@@ -266,7 +272,7 @@ class TipTracker:
         cols = self._s[start] + np.arange(0, FOLLOW_AHEAD_PX + 1, dtype=np.float32)
         grid = sample_strip(roi, origin, axis, cols, _FOLLOW_T_PX)  # (T, S)
         centre_row = int(np.argmin(np.abs(_FOLLOW_T_PX)))
-        edges = np.median(np.concatenate([grid[:3], grid[-3:]], axis=0), axis=0)
+        edges = column_medians(np.concatenate([grid[:3], grid[-3:]], axis=0))
         ahead = int(math.ceil(straight_index + FOLLOW_MIN_GAIN_PX)) - start
         if ahead >= cols.shape[0] or float((grid[:, ahead:] - edges[ahead:]).max()) < FOLLOW_SKIP_LEVEL * level:
             return None  # nothing bright anywhere ahead of the straight crossing: no bow to follow
@@ -297,21 +303,10 @@ class TipTracker:
         back = strip[:, 4:s.back_px - 6]  # columns well behind the prior: the needle body
         if back.shape[1] < 6:
             return None
-        rows = np.argmax(back, axis=0)
-        inner = (rows > 0) & (rows < back.shape[0] - 1)
-        if inner.sum() < 6:
+        offset, slope, used = ridge_centre_line(np.ascontiguousarray(back, np.float32), s.half_width_px,
+                                                4 - s.back_px)
+        if used < 6:
             return None
-        cols = np.nonzero(inner)[0]
-        r = rows[cols]
-        left, centre, right = back[r - 1, cols], back[r, cols], back[r + 1, cols]
-        denom = left - 2.0 * centre + right
-        sub = np.where(np.abs(denom) > 1e-6, 0.5 * (left - right) / np.where(denom == 0, 1, denom), 0.0)
-        t_vals = r + np.clip(sub, -0.5, 0.5) - s.half_width_px
-        s_vals = cols + 4 - s.back_px
-        x, y = s_vals.astype(np.float64), t_vals.astype(np.float64)
-        xc = x - x.mean()
-        slope = float(xc @ (y - y.mean())) / max(float(xc @ xc), 1e-12)  # least-squares line, closed form
-        offset = float(y.mean()) - slope * float(x.mean())
         if not (math.isfinite(slope) and math.isfinite(offset)) or abs(offset) > s.half_width_px:
             return None
         return float(offset), float(slope)
@@ -420,7 +415,7 @@ def _ridge_width(roi: FloatImage, origin: Array, axis: Array) -> float:
     A Gaussian-blurred bar of half width r has 2r / erf(r / (√2 σ)): ≈ 2r in focus, ≈ 2.5 σ when σ ≫ r.
     """
     profile = sample_strip(roi, origin, axis, _WIDTH_S_PX, _WIDTH_T_PX).mean(axis=1)
-    height = profile - float(np.median(np.concatenate([profile[:4], profile[-4:]])))
+    height = profile - median_of(np.concatenate([profile[:4], profile[-4:]]))
     centre = int(np.argmax(height[6:-6])) + 6
     peak = float(height[centre - 1:centre + 2].mean())
     if peak <= 1e-3:
@@ -472,7 +467,7 @@ def _half_crossing(height: NDArray[np.float32], prior_index: int, fraction: floa
     body = height[max(prior_index - 30, 0):max(prior_index - 8, 1)]
     if body.size < 5:
         return None
-    level = float(np.median(body))
+    level = median_of(np.ascontiguousarray(body))
     if level <= 0:
         return None
     thresh = fraction * level
