@@ -180,23 +180,21 @@ def shade_shadow(coverage: F32, strength: F32, weight: F32) -> F32:
 
 
 @numba.njit(cache=True, nogil=True)
-def blur_levels(sigma_px: F32, stack_sigmas_px: NDArray[np.float64]) -> tuple[F32, NDArray[np.bool_]]:
-    """Continuous index of each pixel's sigma into the blur stack (linear below 1 px, log2 above, clamped),
-    and which stack levels any pixel draws on."""
+def blur_levels(sigma_px: F32, n_levels: int) -> tuple[F32, int, int]:
+    """Continuous index of each pixel's sigma into a blur stack of `n_levels` (linear below 1 px, log2
+    above, clamped), and the lowest and highest stack level any pixel draws on."""
     h, w = sigma_px.shape
-    top = np.float32(len(stack_sigmas_px) - 1.0)
+    top = np.float32(n_levels - 1.0)
     level = np.empty((h, w), np.float32)
-    used = np.zeros(len(stack_sigmas_px), np.bool_)
+    lo, hi = top, _ZERO
     for j in range(h):
         for i in range(w):
             s = sigma_px[j, i]
-            x = max(s, _ZERO) if s < _ONE else min(_ONE + np.float32(np.log2(s)), top)
+            # float32(log2 in double) equals NumPy's float32 log2 here, and is ~2× faster than np.log2
+            x = max(s, _ZERO) if s < _ONE else min(_ONE + np.float32(math.log2(s)), top)
             level[j, i] = x
-            k = math.floor(x)
-            used[k] = True
-            if x > k:
-                used[k + 1] = True
-    return level, used
+            lo, hi = min(lo, x), max(hi, x)
+    return level, math.floor(lo), math.ceil(hi)
 
 
 @numba.njit(cache=True, nogil=True)

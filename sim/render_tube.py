@@ -22,7 +22,6 @@ from sim.render_kernels import accumulate_level, band_sigma, blur_levels, raster
 F32 = NDArray[np.float32]
 U8 = NDArray[np.uint8]
 STACK_SIGMAS_PX = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
-_STACK = np.array(STACK_SIGMAS_PX, np.float64)
 
 
 @dataclass(frozen=True)
@@ -198,10 +197,10 @@ def _blur_uniform(layer: F32, sigma_px: float) -> F32:
 
 def blur_variable(layer: F32, sigma_px: F32) -> F32:
     """Blur a (h, w, c) layer so each pixel sees about its own sigma: a blend of its two nearest stack levels."""
-    level, used = blur_levels(np.ascontiguousarray(sigma_px, np.float32), _STACK)
+    level, lo, hi = blur_levels(np.ascontiguousarray(sigma_px, np.float32), len(STACK_SIGMAS_PX))
     out = np.zeros_like(layer)
-    for k in np.flatnonzero(used):
-        accumulate_level(out, np.ascontiguousarray(_blur_uniform(layer, STACK_SIGMAS_PX[k])), level, int(k))
+    for k in range(lo, hi + 1):  # a level no pixel draws on adds exactly zero
+        accumulate_level(out, np.ascontiguousarray(_blur_uniform(layer, STACK_SIGMAS_PX[k])), level, k)
     return out
 
 
