@@ -239,3 +239,18 @@ def test_a_held_back_jump_is_marked_as_a_prediction() -> None:
     confirmed = tracker._consistent(TipEstimate((319.0, 200.0), (1.0, 0.0), 0.9, "tracking", 60.0),
                                     np.array([311.0, 200.0]))
     assert not confirmed.held
+
+
+def test_constructing_a_tracker_loads_every_compiled_loop_a_tracking_frame_uses(renderer: MicroscopeRenderer) -> None:
+    """After TipTracker() no kernel gains a signature on a frame: nothing compiles in a trial's first frame."""
+    from rvc_bt.perception import tip_kernels
+
+    kernels = [tip_kernels.edge_residuals, tip_kernels.trace_ridge, tip_kernels.strip_maps,
+               tip_kernels.column_medians, tip_kernels.median_of, tip_kernels.ridge_centre_line]
+    tracker = TipTracker()
+    before = [len(k.signatures) for k in kernels]
+    assert all(before), "warm_up left a kernel unloaded"
+    for k, (dx, dy, z) in enumerate(POSES):
+        needle = _needle_at(dx, dy, z)
+        assert tracker.update(renderer.render(needle, k), TipPrior(_true_px(renderer, needle))).visible
+    assert [len(k.signatures) for k in kernels] == before

@@ -192,3 +192,24 @@ def ridge_centre_line(back: NDArray[np.float32], half_width_px: int, s_first: in
         sxx += xc * xc
     slope = sxy / max(sxx, 1e-12)
     return y_mean - slope * x_mean, slope, m
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) every kernel now, once per process: the first call of each costs tens of ms,
+    which belongs in set-up, before anything moves, not in the first frame of a trial."""
+    global _warm
+    if _warm:
+        return
+    grid = np.zeros((7, 9), np.float32)
+    s = np.arange(12.0)
+    edge_residuals(s, s.copy(), s[:2].copy(), np.array([1.0]))
+    trace_ridge(grid, np.zeros(9, np.float32), 3, 2, 1.0)
+    strip_maps(np.zeros(2), np.array([1.0, 0.0]), np.zeros(3, np.float32), np.zeros(2, np.float32))
+    column_medians(grid)
+    median_of(grid[0])
+    median_of(grid)  # 2-D too: the noise estimate takes the median of a whole difference image
+    ridge_centre_line(grid, 3, 0)
+    _warm = True

@@ -30,6 +30,7 @@ from rvc_bt.perception.tip_kernels import (
     median_of,
     ridge_centre_line,
     trace_ridge,
+    warm_up,
 )
 
 TipState = Literal["tracking", "acquired", "lost"]
@@ -104,6 +105,7 @@ class TipTracker:
         self._measured_var = 1.0  # variance of the last `_refine` measurement, px²
         self.held_frames = 0  # how many estimates were held back (for evaluation and logs)
         s = self.settings
+        warm_up()  # the compiled loops load here, in set-up, not in the first frame
         self._s = np.arange(-s.back_px, s.ahead_px + 1, dtype=np.float32)
         self._t = np.arange(-s.half_width_px, s.half_width_px + 1, dtype=np.float32)
 
