@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ from typing import Any
 from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.errors import UsageError
 from rvc_bt.evaluation.trial_summary import trial_summary
+from rvc_bt.executive import interrupt
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments
 
 NAME = "run"
@@ -44,19 +44,10 @@ def _fmt(value: Any, unit: str) -> str:
     return "—" if value is None else f"{value:.1f} {unit}"
 
 
-def _sigterm_as_interrupt() -> None:
-    """SIGTERM ends a trial like Ctrl-C: the running skill is halted and zero velocity goes out."""
-
-    def handler(_signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
-
-
 def run(args: argparse.Namespace) -> int:
     from rvc_bt.executive.session import TrialOptions, parse_goal, run_trial
 
-    _sigterm_as_interrupt()
+    interrupt.install()  # SIGTERM ends a trial like Ctrl-C: the skill is halted, zero velocity goes out
     from rvc_bt.tree.load import load_tree
 
     if not args.tree.is_file():

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import py_trees
 
 from rvc_bt.errors import DeviceError
+from rvc_bt.executive import interrupt
 from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.executive.gc_policy import TickGc
 from rvc_bt.executive.robot_link import RobotLink
@@ -95,6 +96,8 @@ class Executive:
         state: RobotState | None = None
         try:
             while True:
+                if interrupt.take():  # a signal whose KeyboardInterrupt something swallowed
+                    raise KeyboardInterrupt
                 state = self._tick(tree, self.root, last_seq)
                 last_seq = state.seq
                 if start_stamp is None:
@@ -112,6 +115,7 @@ class Executive:
                     status, reason = "timeout", f"time budget of {max_duration_s:.0f} s spent"
                     break
         except KeyboardInterrupt:
+            interrupt.take()  # handled: the abort policy runs, and only a second signal stops it
             status, reason = "interrupted", "interrupted (SIGINT/SIGTERM)"
         except DeviceError as exc:
             status, reason = "device_lost", str(exc)
@@ -162,6 +166,8 @@ class Executive:
         outcome = "did not finish"
         try:
             while True:
+                if interrupt.take():
+                    raise KeyboardInterrupt
                 state = self._tick(tree, self.abort_root, last_seq)
                 last_seq = state.seq
                 start = state.stamp_s if start is None else start
