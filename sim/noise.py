@@ -2,7 +2,7 @@
 
 Fresh Gaussian noise per frame costs more than the whole render budget, so a small bank of noise images
 is drawn once per scene and each frame picks one and a shift from a hash of its frame index. Noise is
-stored as two saturating uint8 halves (positive, negative) so applying it is two OpenCV calls.
+stored as uint8 offset by `NOISE_OFFSET`, so the renderer applies gain and noise in one OpenCV pass.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from sim.scene import FundusAppearance
 BANK_SIZE = 4  # x 32 x 32 shifts: 4096 distinct noise frames
 SHIFT_RANGE_PX = 32
 FRAME_RATE_HZ = 30.0
+NOISE_OFFSET = 128  # a stored value v means noise v − NOISE_OFFSET grey levels
 
 
 def mix_hash(*values: int) -> int:
@@ -35,10 +36,9 @@ def mix_hash(*values: int) -> int:
 
 @dataclass(frozen=True, eq=False)
 class NoiseBank:
-    """Precomputed noise images, larger than the frame by SHIFT_RANGE_PX, as positive/negative uint8 parts."""
+    """Precomputed noise images, larger than the frame by SHIFT_RANGE_PX, as uint8 offset by NOISE_OFFSET."""
 
-    positive: NDArray[np.uint8]  # (BANK_SIZE, H + S, W + S, 3)
-    negative: NDArray[np.uint8]
+    offset_noise: NDArray[np.uint8]  # (BANK_SIZE, H + S, W + S, 3)
     key: int
 
     @classmethod
@@ -50,20 +50,22 @@ class NoiseBank:
         for i in range(BANK_SIZE):  # a touch of spatial correlation, as a demosaiced sensor has
             noise[i] = cv2.GaussianBlur(noise[i], (0, 0), 0.5)
         noise *= np.float32(sigma) / max(float(noise.std()), 1e-6)
-        rounded = np.rint(noise)
-        positive = np.clip(rounded, 0, 255).astype(np.uint8)
-        negative = np.clip(-rounded, 0, 255).astype(np.uint8)
-        return cls(positive, negative, key)
+        offset_noise = np.clip(np.rint(noise) + NOISE_OFFSET, 0, 255).astype(np.uint8)
+        return cls(offset_noise, key)
 
-    def apply(self, frame: NDArray[np.uint8], frame_index: int) -> None:
-        """Add this frame's noise to `frame` in place (saturating)."""
-        h, w = frame.shape[:2]
+    def frame_noise(self, frame_index: int, height_px: int, width_px: int) -> NDArray[np.uint8]:
+        """This frame's (H, W, 3) noise, offset by NOISE_OFFSET (a view into the bank: do not write)."""
         r = mix_hash(self.key, frame_index)
         k = r % BANK_SIZE
         dy = (r >> 8) % SHIFT_RANGE_PX
         dx = (r >> 16) % SHIFT_RANGE_PX
-        cv2.add(frame, self.positive[k, dy:dy + h, dx:dx + w], dst=frame)
-        cv2.subtract(frame, self.negative[k, dy:dy + h, dx:dx + w], dst=frame)
+        return self.offset_noise[k, dy:dy + height_px, dx:dx + width_px]
+
+    def expose(self, lit: NDArray[np.uint8], gain: float, frame_index: int) -> NDArray[np.uint8]:
+        """The sensor's output for a lit image: saturate(round(lit × gain + noise)), one OpenCV pass."""
+        h, w = lit.shape[:2]
+        out = cv2.addWeighted(lit, gain, self.frame_noise(frame_index, h, w), 1.0, -float(NOISE_OFFSET))
+        return np.asarray(out, np.uint8)
 
 
 def illumination_gain(look: FundusAppearance, frame_index: int) -> float:

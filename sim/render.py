@@ -1,15 +1,17 @@
 """The simulated microscope: renders an eye scene with the needle, its shadow and the sensor, in ~ms a frame.
 
 `MicroscopeRenderer(scene)` precomputes the static retina (texture + veins), the vignette and a noise
-bank; `render(needle, frame_index, retina_offset_m)` then crops the (possibly shifted) retina, presses in
-an indentation, darkens the needle's soft shadow, composites the shaded, depth-of-field-blurred needle in
-a small ROI, and applies illumination drift and noise. Output is BGR uint8, deterministic for
+bank; `render(needle, frame_index, retina_offset_m)` then takes the (possibly shifted) retina under the
+vignette, presses in an indentation, darkens the needle's soft shadow, composites the shaded,
+depth-of-field-blurred needle in a small ROI (its light through the same vignette), and applies the
+illumination drift and sensor noise in one pass. Output is BGR uint8, deterministic for
 (scene, frame_index, inputs).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -99,15 +101,31 @@ def _check_needle(needle: NeedleRenderState) -> None:
     """Raise UsageError unless the needle's points are finite 3-vectors and its radii positive."""
     for name in ("holder_m", "elbow_m", "tip_m"):
         p = np.asarray(getattr(needle, name), dtype=np.float64)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
+        if p.shape != (3,) or not (math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])):
             raise UsageError(f"NeedleRenderState.{name}: expected 3 finite numbers (m), got {p.tolist()!r}")
     if not (needle.shaft_radius_m > 0.0 and needle.tip_radius_m > 0.0):
         raise UsageError(f"NeedleRenderState: radii must be positive, got shaft {needle.shaft_radius_m} m, "
                          f"tip {needle.tip_radius_m} m")
 
 
+# A world point (m) as plain floats: the chain's few points cost less as tuples than as NumPy arrays.
+_Vec = tuple[float, float, float]
 # (a, b, r_a, r_b, tipdist_a, tipdist_b): one straight world piece of the needle (MicroscopeRenderer._needle_chain)
-_ChainPiece = tuple[NDArray[np.float64], NDArray[np.float64], float, float, float, float]
+_ChainPiece = tuple[_Vec, _Vec, float, float, float, float]
+
+
+def _vec(p: NDArray[np.float64] | Sequence[float]) -> _Vec:
+    return float(p[0]), float(p[1]), float(p[2])
+
+
+def _lerp(a: _Vec, b: _Vec, t: float) -> _Vec:
+    """a + t·(b − a), per coordinate."""
+    return a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2])
+
+
+def _dist(a: _Vec, b: _Vec) -> float:
+    dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 def _scene_key(needle: NeedleRenderState, offset: NDArray[np.float64]) -> tuple[object, ...]:
@@ -130,6 +148,10 @@ class MicroscopeRenderer:
         self._noise = NoiseBank.build(self.camera.height_px, self.camera.width_px, look.noise_sigma,
                                       mix_hash(scene.seed, look.texture_seed, 7))
         self._phases: dict[tuple[int, int], NDArray[np.uint8]] = {(0, 0): self._background}
+        # The still retina under the vignette: the scene of every frame without eye motion starts from it.
+        self._lit_still = self._light(self._retina_view(None))
+        self._cx, self._cy = self.camera.centre_px
+        self._px_per_m = self.camera.px_per_m
         self._clip_lo = (-MARGIN_PX, -MARGIN_PX)
         self._clip_hi = (self.camera.width_px + MARGIN_PX, self.camera.height_px + MARGIN_PX)
         # The last frame before illumination and noise, and the exact inputs it was drawn from: a needle
@@ -141,11 +163,20 @@ class MicroscopeRenderer:
 
     def background(self, retina_offset_m: NDArray[np.float64] | None = None) -> NDArray[np.uint8]:
         """The retina alone (no needle, illumination, noise), shifted by the eye offset."""
+        view = self._retina_view(retina_offset_m)
+        return view.copy()
+
+    def _light(self, retina: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """The retina as the vignetted illumination lights it (before the drift's gain and the sensor)."""
+        return np.asarray(cv2.multiply(retina, self._illumination, scale=1.0 / 255.0), np.uint8)
+
+    def _retina_view(self, retina_offset_m: NDArray[np.float64] | None) -> NDArray[np.uint8]:
+        """The shifted retina: a view into a cached canvas for offsets within the margin, else a new warp."""
         cam = self.camera
         h, w = cam.height_px, cam.width_px
         dx_px, dy_px = self._offset_px(retina_offset_m)
         if dx_px == 0.0 and dy_px == 0.0:
-            return self._background[MARGIN_PX:MARGIN_PX + h, MARGIN_PX:MARGIN_PX + w].copy()
+            return self._background[MARGIN_PX:MARGIN_PX + h, MARGIN_PX:MARGIN_PX + w]
         # Content moves by +d: output pixel p shows canvas pixel p - d + margin. The fraction is rounded to
         # 1/SUBPIXEL_PHASES px (error <= 1 µm) so each frame is a crop of a cached, pre-shifted canvas.
         sx, sy = MARGIN_PX - dx_px, MARGIN_PX - dy_px
@@ -158,7 +189,7 @@ class MicroscopeRenderer:
                                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                              borderMode=cv2.BORDER_REFLECT), np.uint8)
         canvas = self._phase_canvas(qx % SUBPIXEL_PHASES, qy % SUBPIXEL_PHASES)
-        return canvas[iy:iy + h, ix:ix + w].copy()
+        return canvas[iy:iy + h, ix:ix + w]
 
     def _phase_canvas(self, phase_x: int, phase_y: int) -> NDArray[np.uint8]:
         """The background canvas resampled at a sub-pixel phase (built on first use, then cached)."""
@@ -181,7 +212,8 @@ class MicroscopeRenderer:
         key = _scene_key(needle, offset)
         scene = self._scene_frame
         if scene is None or key != self._scene_key:
-            scene = self.background(offset)
+            still = not offset.any()
+            scene = self._lit_still.copy() if still else self._light(self._retina_view(offset))
             if needle.indentation is not None:
                 self._draw_indentation(scene, needle, offset)
             chain = self._needle_chain(needle)  # shared by the shadow and the needle
@@ -192,10 +224,7 @@ class MicroscopeRenderer:
             if needle_layer is not None:
                 self._composite(scene, *needle_layer, over=True)
             self._scene_key, self._scene_frame = key, scene
-        gain = illumination_gain(self.scene.appearance, frame_index)
-        frame = np.asarray(cv2.multiply(scene, self._illumination, scale=gain / 255.0), np.uint8)
-        self._noise.apply(frame, frame_index)
-        return frame
+        return self._noise.expose(scene, illumination_gain(self.scene.appearance, frame_index), frame_index)
 
     # --- helpers ----------------------------------------------------------------------------------------
 
@@ -214,30 +243,34 @@ class MicroscopeRenderer:
         s = self.camera.px_per_m
         return float(retina_offset_m[0]) * s, -float(retina_offset_m[1]) * s
 
-    def _retina_z(self, xy_m: NDArray[np.float64], offset: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Height of the moved retina below world XY points (N, 2)."""
-        return np.asarray(self.scene.eye.retina_height_m(xy_m[:, 0] - offset[0], xy_m[:, 1] - offset[1])
-                          + offset[2], np.float64)
+    def _retina_z(self, x_m: float, y_m: float, offset: NDArray[np.float64]) -> float:
+        """Height of the moved retina below the world point (x, y) (EyeGeometry.retina_height_m, in floats)."""
+        dx, dy = x_m - float(offset[0]), y_m - float(offset[1])
+        radius = self.scene.eye.retina_radius_m
+        return radius - math.sqrt(max(radius * radius - (dx * dx + dy * dy), 0.0)) + float(offset[2])
+
+    def _project(self, x_m: float, y_m: float) -> tuple[float, float]:
+        """CameraModel.project of one point, in floats."""
+        return self._cx + x_m * self._px_per_m, self._cy - y_m * self._px_per_m
 
     def _needle_chain(self, needle: NeedleRenderState) -> list[_ChainPiece]:
         """(a, b, r_a, r_b, tipdist_a, tipdist_b) world pieces: the shaft clipped to the view, then the tip."""
-        holder = np.asarray(needle.holder_m, np.float64)
-        elbow = np.asarray(needle.elbow_m, np.float64)
-        tip = np.asarray(needle.tip_m, np.float64)
-        tip_len = float(np.linalg.norm(tip - elbow))
-        shaft_len = float(np.linalg.norm(elbow - holder))
-        uv = self.camera.project(np.stack([holder, elbow]))
-        chain = []
-        span = clip_segment(uv[0], uv[1], self._clip_lo, self._clip_hi)
+        holder, elbow, tip = _vec(needle.holder_m), _vec(needle.elbow_m), _vec(needle.tip_m)
+        tip_len, shaft_len = _dist(elbow, tip), _dist(holder, elbow)
+        chain: list[_ChainPiece] = []
+        span = clip_segment(self._project(holder[0], holder[1]), self._project(elbow[0], elbow[1]),
+                            self._clip_lo, self._clip_hi)
         if span is not None and span[1] > span[0]:
-            a = holder + span[0] * (elbow - holder)
-            b = holder + span[1] * (elbow - holder)
+            a, b = _lerp(holder, elbow, span[0]), _lerp(holder, elbow, span[1])
             da = tip_len + (1.0 - span[0]) * shaft_len
             db = tip_len + (1.0 - span[1]) * shaft_len
             chain.append((a, b, needle.shaft_radius_m, needle.shaft_radius_m, da, db))
-        pts, _ = bow_points(elbow, tip, needle.tip_length_m, needle.bow_side)
+        pts: list[_Vec] = [elbow, tip]
+        if needle.tip_length_m is not None and needle.tip_length_m > tip_len:  # it may bow (bow_points decides)
+            bowed, _ = bow_points(np.array(elbow), np.array(tip), needle.tip_length_m, needle.bow_side)
+            pts = [_vec(p) for p in bowed]
         n = len(pts) - 1
-        seg = [float(np.linalg.norm(pts[i + 1] - pts[i])) for i in range(n)]
+        seg = [_dist(pts[i], pts[i + 1]) for i in range(n)]
         left = tip_len if n == 1 else float(sum(seg))  # arc length from each point to the tip
         for i in range(n):
             ra = needle.shaft_radius_m + (i / n) * (needle.tip_radius_m - needle.shaft_radius_m)
@@ -249,15 +282,13 @@ class MicroscopeRenderer:
     def _needle_layer(self, chain: list[_ChainPiece], in_lumen: bool) -> tuple[NDArray[np.uint8], int, int] | None:
         """The needle as a premultiplied BGRA uint8 layer (layer, x0, y0), or None when out of view."""
         cam = self.camera
-        s = cam.px_per_m
+        s = self._px_per_m
         pieces = []
         for a, b, ra, rb, da, db in chain:
-            pa, pb = cam.project(a), cam.project(b)
-            axis = b - a
             # A steep cylinder sends less of the coaxial light back into the objective: darker shaft.
-            cos_tilt = math.hypot(axis[0], axis[1]) / max(float(np.linalg.norm(axis)), 1e-12)
-            pieces.append(TubePiece((pa[0], pa[1]), (pb[0], pb[1]), ra * s, rb * s, float(a[2]), float(b[2]),
-                                    da, db, cap0=True, cap1=db > 0.0, tone=0.55 + 0.45 * cos_tilt))
+            cos_tilt = math.hypot(b[0] - a[0], b[1] - a[1]) / max(_dist(a, b), 1e-12)
+            pieces.append(TubePiece(self._project(a[0], a[1]), self._project(b[0], b[1]), ra * s, rb * s, a[2],
+                                    b[2], da, db, cap0=True, cap1=db > 0.0, tone=0.55 + 0.45 * cos_tilt))
         law = BlurLaw(cam.base_sigma_px, cam.defocus_sigma_px_per_mm * 1e3, cam.focal_plane_z_m,
                       cam.depth_of_field_m / 2.0, cam.max_defocus_sigma_px)
         brightness = self.scene.appearance.needle_brightness
@@ -273,22 +304,21 @@ class MicroscopeRenderer:
         """The needle's soft shadow as a 1-channel darkening layer (layer, x0, y0), or None when too faint."""
         look, cam = self.scene.appearance, self.camera
         s = cam.px_per_m
-        light = np.asarray(look.light_offset_per_height, np.float64)
+        light_x, light_y = (float(v) for v in look.light_offset_per_height)
         pieces = []
         for a, b, ra, rb, _, db in chain:
             n_sub = SHAFT_SHADOW_PIECES if db > 0.0 else 1
-            ts = np.linspace(0.0, 1.0, n_sub + 1)
-            pts = a[None, :] + ts[:, None] * (b - a)[None, :]
-            rads = ra + ts * (rb - ra)
-            heights = np.maximum(pts[:, 2] - self._retina_z(pts[:, :2], offset), 0.0)
-            strength = look.shadow_strength * np.exp(-heights / look.shadow_decay_height_m)
-            if float(strength.max()) < 0.02:
+            ts = [i / n_sub for i in range(n_sub)] + [1.0]
+            pts = [_lerp(a, b, t) for t in ts]
+            rads = [ra + t * (rb - ra) for t in ts]
+            heights = [max(p[2] - self._retina_z(p[0], p[1], offset), 0.0) for p in pts]
+            strength = [look.shadow_strength * math.exp(-h / look.shadow_decay_height_m) for h in heights]
+            if max(strength) < 0.02:
                 continue
-            uv = cam.project(pts[:, :2] + heights[:, None] * light[None, :])
+            uv = [self._project(p[0] + h * light_x, p[1] + h * light_y) for p, h in zip(pts, heights, strict=True)]
             for i in range(n_sub):
-                pieces.append(TubePiece((uv[i, 0], uv[i, 1]), (uv[i + 1, 0], uv[i + 1, 1]),
-                                        rads[i] * s, rads[i + 1] * s, heights[i], heights[i + 1],
-                                        float(strength[i]), float(strength[i + 1]),
+                pieces.append(TubePiece(uv[i], uv[i + 1], rads[i] * s, rads[i + 1] * s, heights[i], heights[i + 1],
+                                        strength[i], strength[i + 1],
                                         cap0=True, cap1=not (db == 0.0 and i == n_sub - 1)))
         if not pieces:
             return None
@@ -327,7 +357,8 @@ class MicroscopeRenderer:
             return
         sl = (slice(fy0 - y0, fy1 - y0), slice(fx0 - x0, fx1 - x0))
         roi = frame[fy0:fy1, fx0:fx1].astype(np.float32)
-        roi = roi * darken[sl][..., None] + ring[sl][..., None] * (255.0 - roi) * 0.6
+        light = self._illumination[fy0:fy1, fx0:fx1].astype(np.float32)  # the frame is lit: white is `light`
+        roi = roi * darken[sl][..., None] + ring[sl][..., None] * (light - roi) * 0.6
         frame[fy0:fy1, fx0:fx1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
 
     def _composite(self, frame: NDArray[np.uint8], layer: NDArray[np.uint8], x0: int, y0: int,
@@ -345,6 +376,7 @@ class MicroscopeRenderer:
         # (cv2.split/merge are ~10x slower than these colour conversions on strided views.)
         keep = cv2.bitwise_not(cv2.extractChannel(sub, 3) if over else np.ascontiguousarray(sub[..., 0]))
         out = cv2.multiply(roi, cv2.cvtColor(keep, cv2.COLOR_GRAY2BGR), scale=1.0 / 255.0)
-        if over:
-            out = cv2.add(out, cv2.cvtColor(sub, cv2.COLOR_BGRA2BGR))
+        if over:  # the frame is lit: the needle's light comes through the same vignette
+            light = self._illumination[fy0:fy1, fx0:fx1]
+            out = cv2.add(out, cv2.multiply(cv2.cvtColor(sub, cv2.COLOR_BGRA2BGR), light, scale=1.0 / 255.0))
         frame[fy0:fy1, fx0:fx1] = out

@@ -209,3 +209,155 @@ def accumulate_level(out: F32, blurred: F32, level: F32, k: int) -> None:
                 for ch in range(c):
                     out[j, i, ch] += blurred[j, i, ch] * wt
 
+
+
+@numba.njit(cache=True, nogil=True)
+def _reach(sigma_px: float, base_px: float, per_unit_px: float, dead: float, cap_px: float) -> float:
+    """Largest |q − centre| whose sigma stays at or below sigma_px (the inverse of BlurLaw's sigma)."""
+    if sigma_px < base_px:
+        return -1.0
+    if sigma_px >= cap_px:
+        return math.inf
+    return dead + (sigma_px - base_px) / max(per_unit_px, 1e-30)
+
+
+@numba.njit(cache=True, nogil=True)
+def _inside(a: float, b: float, reach: float) -> tuple[bool, float, float]:
+    """The t-interval of a piece whose |q(t) − centre| <= reach, q − centre going a → b: (found, t0, t1)."""
+    if reach < 0.0:
+        return False, 0.0, 0.0
+    if abs(b - a) < 1e-15:
+        return abs(a) <= reach, 0.0, 1.0
+    u, v = (-reach - a) / (b - a), (reach - a) / (b - a)
+    t0, t1 = max(min(u, v), 0.0), min(max(u, v), 1.0)
+    return t1 > t0, t0, t1
+
+
+@numba.njit(cache=True, nogil=True)
+def _cut(row: NDArray[np.float64], t0: float, t1: float, out: NDArray[np.float64]) -> None:
+    """out = the part of piece `row` between parameters t0 < t1; a cut end loses its round cap (sub_piece)."""
+    for c0, c1 in ((0, 2), (1, 3), (4, 5), (6, 7), (8, 9)):
+        a, b = row[c0], row[c1]
+        out[c0], out[c1] = a + t0 * (b - a), a + t1 * (b - a)
+    out[10] = 1.0 if row[10] != 0.0 and t0 <= 0.0 else 0.0
+    out[11] = 1.0 if row[11] != 0.0 and t1 >= 1.0 else 0.0
+    out[12] = row[12]
+
+
+@numba.njit(cache=True, nogil=True)
+def clip_span(p0x: float, p0y: float, p1x: float, p1y: float, lo_x: float, lo_y: float, hi_x: float,
+              hi_y: float) -> tuple[bool, float, float]:
+    """Liang–Barsky: (inside, t0, t1), the parameter range of p0→p1 inside the box lo..hi."""
+    t0, t1 = 0.0, 1.0
+    for axis in range(2):
+        a, d = (p0x, p1x - p0x) if axis == 0 else (p0y, p1y - p0y)
+        lo, hi = (lo_x, hi_x) if axis == 0 else (lo_y, hi_y)
+        for side in range(2):
+            p, q = (-d, a - lo) if side == 0 else (d, hi - a)
+            if abs(p) < 1e-12:
+                if q < 0:
+                    return False, 0.0, 0.0
+                continue
+            r = q / p
+            if p < 0:
+                t0 = max(t0, r)
+            else:
+                t1 = min(t1, r)
+            if t0 > t1:
+                return False, 0.0, 0.0
+    return True, t0, t1
+
+
+@numba.njit(cache=True, nogil=True)
+def band_table(pieces: NDArray[np.float64], base_px: float, per_unit_px: float, centre: float, dead: float,
+               cap_px: float, lo_px: float, hi_px: float, factor: int, lo_x: float, lo_y: float, hi_x: float,
+               hi_y: float, align: int) -> tuple[NDArray[np.float64], int, int, int, int, float, np.float32]:
+    """One band of `render_bands`: the parts of `pieces` (PIECE_COLUMNS table) whose blur sigma lies in
+    [lo_px, hi_px] and whose axis is in view, scaled to the band's 1/factor pixels, with the band's ROI.
+
+    Returns (table, x0, y0, w, h, reach_px, q_fill): the ROI is the band's pieces grown by their radius and
+    3 sigma + 2 px (`reach_px`), its size a multiple of `align`; `q_fill` the largest q (rasterize's fill). The
+    table has no rows when nothing of the band is visible. Same float64 operations as the Python it replaced.
+    """
+    n = pieces.shape[0]
+    out = np.empty((n, 13), np.float64)
+    row = np.empty(13, np.float64)
+    m = 0
+    reach_hi = _reach(hi_px, base_px, per_unit_px, dead, cap_px)
+    reach_lo = _reach(lo_px, base_px, per_unit_px, dead, cap_px)
+    q_far, far = 0.0, -1.0
+    for k in range(n):
+        pc = pieces[k]
+        a, b = pc[6] - centre, pc[7] - centre
+        found, t0, t1 = _inside(a, b, reach_hi)
+        if not found:
+            continue
+        if lo_px > base_px:
+            has_lower, l0, l1 = _inside(a, b, reach_lo)
+            if has_lower:
+                if l0 <= t0 + 1e-9 and l1 >= t1 - 1e-9:
+                    continue  # all of it is sharper than the band
+                if l0 <= t0 + 1e-9:
+                    t0 = max(t0, l1)
+                elif l1 >= t1 - 1e-9:
+                    t1 = min(t1, l0)
+        if t1 <= t0:
+            continue
+        if t0 == 0.0 and t1 == 1.0:
+            row[:] = pc
+        else:
+            _cut(pc, t0, t1, row)
+        inside, s0, s1 = clip_span(row[0], row[1], row[2], row[3], lo_x, lo_y, hi_x, hi_y)
+        if not inside or s1 <= s0:
+            continue
+        dst = out[m]
+        if s0 == 0.0 and s1 == 1.0:
+            dst[:] = row
+        else:
+            _cut(row, s0, s1, dst)
+        for q in (dst[6], dst[7]):  # the farthest q from focus gives the band's largest sigma (first on ties)
+            if abs(q - centre) > far:
+                q_far, far = q, abs(q - centre)
+        m += 1
+    table = out[:m]
+    if m == 0:
+        return table, 0, 0, 0, 0, 0.0, np.float32(0.0)
+    f = float(factor)
+    q_fill = -math.inf
+    for k in range(m):
+        t = table[k]
+        t[0], t[1] = (t[0] + 0.5) / f - 0.5, (t[1] + 0.5) / f - 0.5
+        t[2], t[3] = (t[2] + 0.5) / f - 0.5, (t[3] + 0.5) / f - 0.5
+        t[4], t[5] = t[4] / f, t[5] / f
+        q_fill = max(q_fill, max(t[6], t[7]))
+    # BlurLaw.sigma in float32, as NumPy computed it
+    excess = max(abs(np.float32(q_far) - np.float32(centre)) - np.float32(dead), np.float32(0.0))
+    sigma_far = min(np.float32(base_px) + excess * np.float32(per_unit_px), np.float32(cap_px))
+    sigma_max = min(float(sigma_far), hi_px)
+    reach = 3.0 * sigma_max / f + 2.0
+    x_lo, y_lo, x_hi, y_hi = math.inf, math.inf, -math.inf, -math.inf
+    for k in range(m):
+        t = table[k]
+        for x in (t[0] - t[4], t[2] - t[5], t[0] + t[4], t[2] + t[5]):
+            x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+        for y in (t[1] - t[4], t[3] - t[5], t[1] + t[4], t[3] + t[5]):
+            y_lo, y_hi = min(y_lo, y), max(y_hi, y)
+    x0, y0 = math.floor(x_lo - reach), math.floor(y_lo - reach)
+    w = -(-(math.ceil(x_hi + reach) - x0 + 1) // align) * align
+    h = -(-(math.ceil(y_hi + reach) - y0 + 1) // align) * align
+    return table, x0, y0, w, h, reach, np.float32(q_fill)
+
+
+@numba.njit(cache=True, nogil=True)
+def visible_box(layer: F32, threshold: float) -> tuple[int, int, int, int]:
+    """(row0, row1, col0, col1), ends exclusive, of the pixels whose last channel exceeds `threshold`;
+    row1 == 0 when there are none (cv2.boundingRect of that mask, without building the mask)."""
+    h, w, c = layer.shape
+    t32 = np.float32(threshold)
+    r0, r1, c0, c1 = h, 0, w, 0
+    for j in range(h):
+        for i in range(w):
+            if layer[j, i, c - 1] > t32:
+                r0, r1 = min(r0, j), max(r1, j + 1)
+                c0, c1 = min(c0, i), max(c1, i + 1)
+    return r0, r1, c0, c1

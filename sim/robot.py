@@ -273,15 +273,17 @@ class SimRobot:
 
     def _integrate(self, dq_cmd: Array) -> None:
         model, dt = self.model, self.dt_s
+        # np.minimum/np.maximum rather than np.clip: the same values (inputs are finite), a third of the cost
         v_lim = model.v_limit
-        dq = np.clip(dq_cmd, -v_lim, v_lim)
+        dq = np.minimum(np.maximum(dq_cmd, -v_lim), v_lim)
         self.limits.velocity += int(np.count_nonzero(dq != dq_cmd))
         max_change = model.a_limit * dt
-        change = np.clip(dq - self.dq, -max_change, max_change)
-        self.limits.acceleration += int(np.count_nonzero(np.abs(dq - self.dq) > max_change * (1 + 1e-12)))
+        wanted = dq - self.dq
+        change = np.minimum(np.maximum(wanted, -max_change), max_change)
+        self.limits.acceleration += int(np.count_nonzero(np.abs(wanted) > max_change * (1 + 1e-12)))
         dq = self.dq + change
         q = self.q + dq * dt
-        q_clipped = np.clip(q, model.q_lower, model.q_upper)
+        q_clipped = np.minimum(np.maximum(q, model.q_lower), model.q_upper)
         at_limit = q_clipped != q
         self.limits.position += int(np.count_nonzero(at_limit))
         dq = np.where(at_limit, 0.0, dq)

@@ -279,11 +279,13 @@ def _fields_goal(src: Mapping[str, Any]) -> dict[str, Any]:
             "stamp_s": _float(src, "stamp_s")}
 
 
-def _fields_json(src: Mapping[str, Any]) -> dict[str, Any]:
+def _fields_json(src: Mapping[str, Any], finite_checked: bool = False) -> dict[str, Any]:
+    """`finite_checked`: the caller serializes with NaN and infinity refused (encode), so the data is not
+    walked here first; the encoder names the bad field if that serialization fails."""
     data = _get(src, "data")
     if not isinstance(data, dict):
         raise _FieldError("data", "a JSON object", data)
-    bad = _find_nonfinite(data, "data")
+    bad = None if finite_checked else _find_nonfinite(data, "data")
     if bad:
         raise _FieldError(bad, "a finite number", "NaN or infinity")
     return {"kind": _str(src, "kind", nonempty=True), "data": data}
@@ -344,7 +346,12 @@ def encode(message: object, *, jpeg_quality: int | None = None, unchecked: bool 
             header, blob = _frame_parts(message, jpeg_quality, unchecked)
         else:
             src = vars(message)
-            header = dict(src) if unchecked else _FIELDS[kind](src)
+            if unchecked:
+                header = dict(src)
+            elif kind is JsonMessage:  # the dumps below refuses NaN: one serialization, not two
+                header = _fields_json(src, finite_checked=True)
+            else:
+                header = _FIELDS[kind](src)
             if isinstance(message, RobotDescription):
                 header["frames"] = vars(message.frames) if unchecked else header["frames"]
             header = {k: list(v) if isinstance(v, tuple) else v for k, v in header.items()}
@@ -353,6 +360,10 @@ def encode(message: object, *, jpeg_quality: int | None = None, unchecked: bool 
     except _FieldError as exc:
         raise WireError(f"encode {kind.__name__}: {exc}") from None
     except (TypeError, ValueError) as exc:
+        bad = _first_nonfinite(vars(message).get("data"), "data") if kind is JsonMessage else None
+        if bad:
+            raise WireError(f"encode {kind.__name__}: {_FieldError(bad, 'a finite number', 'NaN or infinity')}") \
+                from None
         raise WireError(f"encode {kind.__name__}: not JSON-serializable: {exc}") from exc
     return b"".join((_PREFIX.pack(MAGIC, WIRE_VERSION, type_id, len(text)), text, blob))
 

@@ -1,0 +1,64 @@
+"""The renderer's compiled band selection (`band_table`) and visible-box kernel, on pieces with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.render_kernels import band_table, visible_box
+from sim.render_tube import BlurLaw, TubePiece, piece_table
+
+# sigma = 1 + 10·max(|q| − 0, 0) px, capped at 16: q = 0.1 is sigma 2, q = 0.2 sigma 3
+LAW = BlurLaw(base_px=1.0, per_unit_px=10.0, centre=0.0, dead=0.0, cap_px=16.0)
+VIEW = (-64.0, -64.0, 704.0, 544.0)
+
+
+def select(pieces: list[TubePiece], lo_px: float, hi_px: float, factor: int = 1,
+           view: tuple[float, float, float, float] = VIEW) -> tuple[np.ndarray, int, int, int, int, float, float]:
+    table, x0, y0, w, h, reach, q_fill = band_table(
+        piece_table(pieces), LAW.base_px, LAW.per_unit_px, LAW.centre, LAW.dead, LAW.cap_px, lo_px, hi_px,
+        factor, *view, 2)
+    return table, x0, y0, w, h, reach, float(q_fill)
+
+
+def test_a_piece_is_cut_where_its_blur_leaves_the_band() -> None:
+    # q rises 0 → 0.4 along x 100 → 500: sigma 1 → 5; the band [0, 3] keeps q <= 0.2, the first half
+    piece = TubePiece((100.0, 200.0), (500.0, 200.0), 10.0, 10.0, q0=0.0, q1=0.4, aux0=1.0, aux1=0.0)
+    table, x0, y0, w, h, reach, q_fill = select([piece], 0.0, 3.0)
+    assert table.shape == (1, 13)
+    p0x, _, p1x, _, r0, r1, q0, q1, aux0, aux1, cap0, cap1, _ = table[0]
+    assert p0x == 100.0 and p1x == pytest.approx(300.0) and (r0, r1, aux0) == (10.0, 10.0, 1.0)
+    assert (q0, q1) == (0.0, pytest.approx(0.2)) and aux1 == pytest.approx(0.5)
+    assert (cap0, cap1) == (1.0, 0.0)  # the cut end loses its round cap
+    assert reach == pytest.approx(3.0 * 3.0 + 2.0) and q_fill == pytest.approx(0.2)
+    assert x0 <= 100 - 10 - reach and x0 + w >= 300 + 10 + reach and w % 2 == 0 and h % 2 == 0
+    assert y0 <= 200 - 10 - reach and y0 + h >= 200 + 10 + reach
+
+
+def test_the_blurry_band_takes_the_rest_at_its_own_scale() -> None:
+    piece = TubePiece((100.0, 200.0), (500.0, 200.0), 10.0, 10.0, q0=0.0, q1=0.4)
+    table, *_ = select([piece], 3.0, 1e9, factor=4)
+    assert table.shape == (1, 13)
+    p0x, p0y, p1x, _, r0, _, q0, q1 = table[0][:8]  # 1/4 scale: (p + 0.5)/4 − 0.5, r/4
+    assert p0x == pytest.approx((300.0 + 0.5) / 4 - 0.5) and p1x == pytest.approx((500.0 + 0.5) / 4 - 0.5)
+    assert p0y == pytest.approx((200.0 + 0.5) / 4 - 0.5) and r0 == pytest.approx(2.5)
+    assert (q0, q1) == (pytest.approx(0.2), 0.4)
+
+
+def test_a_piece_sharper_than_the_band_is_left_out_and_one_outside_the_view_clipped() -> None:
+    sharp = TubePiece((100.0, 100.0), (200.0, 100.0), 5.0, 5.0, q0=0.0, q1=0.05)  # sigma <= 1.5
+    assert select([sharp], 3.0, 1e9)[0].shape == (0, 13)
+    leaving = TubePiece((600.0, 100.0), (800.0, 100.0), 5.0, 5.0)  # the view ends at x = 704
+    table = select([sharp, leaving], 0.0, 3.0)[0]
+    assert table.shape == (2, 13)
+    assert table[1][2] == pytest.approx(704.0) and table[1][11] == 0.0
+
+
+def test_visible_box_is_the_bounding_box_of_alpha_above_the_threshold() -> None:
+    layer = np.zeros((20, 30, 4), np.float32)
+    assert visible_box(layer, 0.5)[1] == 0  # nothing visible
+    layer[3, 7, 3] = 0.6
+    layer[11, 25, 3] = 9.0
+    layer[15, 2, 0] = 9.0  # a colour channel does not count
+    layer[18, 1, 3] = 0.5  # at the threshold: not above it
+    assert visible_box(layer, 0.5) == (3, 12, 7, 26)
