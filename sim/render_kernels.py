@@ -180,12 +180,15 @@ def shade_shadow(coverage: F32, strength: F32, weight: F32) -> F32:
 
 
 @numba.njit(cache=True, nogil=True)
-def blur_levels(sigma_px: F32, n_levels: int) -> tuple[F32, int, int]:
+def blur_levels(sigma_px: F32, n_levels: int) -> tuple[F32, int, int, NDArray[np.int64]]:
     """Continuous index of each pixel's sigma into a blur stack of `n_levels` (linear below 1 px, log2
-    above, clamped), and the lowest and highest stack level any pixel draws on."""
+    above, clamped), the lowest and highest stack level any pixel draws on, and per level the box
+    (row0, row1, col0, col1; ends exclusive, row1 = 0 when empty) of the pixels that draw on it."""
     h, w = sigma_px.shape
     top = np.float32(n_levels - 1.0)
     level = np.empty((h, w), np.float32)
+    boxes = np.zeros((n_levels, 4), np.int64)
+    boxes[:, 0], boxes[:, 2] = h, w
     lo, hi = top, _ZERO
     for j in range(h):
         for i in range(w):
@@ -194,7 +197,11 @@ def blur_levels(sigma_px: F32, n_levels: int) -> tuple[F32, int, int]:
             x = max(s, _ZERO) if s < _ONE else min(_ONE + np.float32(math.log2(s)), top)
             level[j, i] = x
             lo, hi = min(lo, x), max(hi, x)
-    return level, math.floor(lo), math.ceil(hi)
+            k0 = int(math.floor(x))  # weight 1 − (x − k0) > 0 on level k0, x − k0 on k0 + 1 when above it
+            for k in range(k0, min(k0 + 2, n_levels) if x > k0 else k0 + 1):
+                boxes[k, 0], boxes[k, 1] = min(boxes[k, 0], j), max(boxes[k, 1], j + 1)
+                boxes[k, 2], boxes[k, 3] = min(boxes[k, 2], i), max(boxes[k, 3], i + 1)
+    return level, math.floor(lo), math.ceil(hi), boxes
 
 
 @numba.njit(cache=True, nogil=True)

@@ -92,31 +92,90 @@ def piece_table(pieces: list[TubePiece]) -> NDArray[np.float64]:
                       float(pc.cap0), float(pc.cap1), pc.tone) for pc in pieces], np.float64).reshape(-1, 13)
 
 
+def _downscale(sigma_px: float) -> int:
+    """The factor a blur of `sigma_px` (> 2 px) runs downsampled by."""
+    return int(min(2 ** math.floor(math.log2(sigma_px / 1.5)), 8))
+
+
+def _small_sigma(sigma_px: float, f: int) -> float:
+    """The sigma, in 1/f pixels, that leaves `sigma_px` after the block-average down and bilinear up."""
+    return math.sqrt(max(sigma_px * sigma_px - 0.25 * f * f, 0.25)) / f
+
+
+def _pad_to(layer: F32, f: int) -> F32:
+    """The layer with zero rows and columns added to make its size a multiple of f (itself when it is)."""
+    h, w = layer.shape[:2]
+    if not (h % f or w % f):
+        return layer
+    padded = np.zeros((-(-h // f) * f, -(-w // f) * f, *layer.shape[2:]), np.float32)
+    padded[:h, :w] = layer
+    return padded
+
+
 def _blur_uniform(layer: F32, sigma_px: float) -> F32:
     """Gaussian blur; sigmas above 2 px run on a downsampled copy."""
     if sigma_px <= 0.0:
         return layer
     if sigma_px <= 2.0:
         return np.asarray(cv2.GaussianBlur(layer, (0, 0), sigma_px), np.float32).reshape(layer.shape)
-    f = min(2 ** math.floor(math.log2(sigma_px / 1.5)), 8)
+    f = _downscale(sigma_px)
     h, w = layer.shape[:2]
     if h % f or w % f:  # pad to a multiple of f so down- and up-sampling stay aligned
-        padded = np.zeros((-(-h // f) * f, -(-w // f) * f, *layer.shape[2:]), np.float32)
-        padded[:h, :w] = layer
-        return _blur_uniform(padded, sigma_px)[:h, :w]
+        return _blur_uniform(_pad_to(layer, f), sigma_px)[:h, :w]
     small = cv2.resize(layer, (w // f, h // f), interpolation=cv2.INTER_AREA)
-    s_small = math.sqrt(max(sigma_px * sigma_px - 0.25 * f * f, 0.25)) / f
-    small = cv2.GaussianBlur(small, (0, 0), s_small)
+    small = cv2.GaussianBlur(small, (0, 0), _small_sigma(sigma_px, f))
     big = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
     return np.asarray(big, np.float32).reshape(layer.shape)
 
 
+def _gaussian_reach_px(sigma_px: float) -> int:
+    """Pixels either side that cv2.GaussianBlur (float images, automatic size) reads at `sigma_px`."""
+    return (round(sigma_px * 8.0 + 1.0) | 1) // 2
+
+
+def _level_window(box: NDArray[np.int64], sigma_px: float, h: int, w: int) -> tuple[int, int, int, int]:
+    """The part (r0, r1, c0, c1) of an (h, w) layer that blurring at `sigma_px` must see so that every pixel
+    of `box` comes out as in the whole layer's blur: the box grown by the blur's reach (for a downsampled
+    blur: its factor f, the bilinear upsampling's neighbour and the small image's reach, in whole f
+    blocks), cut at the layer, whose own border the whole layer's blur treats the same way."""
+    r0, r1, c0, c1 = (int(v) for v in box)
+    if sigma_px <= 2.0:
+        m = _gaussian_reach_px(sigma_px)
+        return max(r0 - m, 0), min(r1 + m, h), max(c0 - m, 0), min(c1 + m, w)
+    f = _downscale(sigma_px)
+    m = _gaussian_reach_px(_small_sigma(sigma_px, f)) + 2  # small pixels
+    hs, ws = -(-h // f), -(-w // f)
+    return (max(r0 // f - m, 0) * f, min((r1 - 1) // f + 1 + m, hs) * f,
+            max(c0 // f - m, 0) * f, min((c1 - 1) // f + 1 + m, ws) * f)
+
+
 def blur_variable(layer: F32, sigma_px: F32) -> F32:
-    """Blur a (h, w, c) layer so each pixel sees about its own sigma: a blend of its two nearest stack levels."""
-    level, lo, hi = blur_levels(np.ascontiguousarray(sigma_px, np.float32), len(STACK_SIGMAS_PX))
+    """Blur a (h, w, c) layer so each pixel sees about its own sigma: a blend of its two nearest stack levels.
+
+    Each level is blurred only over the pixels that draw on it (and the context its blur reads): the same
+    numbers as blurring the whole layer at every level (to the last float32 bit, which OpenCV's vector and
+    scalar loops round differently), for about two thirds of the work.
+    """
+    level, lo, hi, boxes = blur_levels(np.ascontiguousarray(sigma_px, np.float32), len(STACK_SIGMAS_PX))
     out = np.zeros_like(layer)
+    h, w = layer.shape[:2]
+    padded: dict[int, F32] = {}
     for k in range(lo, hi + 1):  # a level no pixel draws on adds exactly zero
-        accumulate_level(out, np.ascontiguousarray(_blur_uniform(layer, STACK_SIGMAS_PX[k])), level, k)
+        box = boxes[k]
+        if box[1] == 0:
+            continue
+        sigma = STACK_SIGMAS_PX[k]
+        r0, r1, c0, c1 = _level_window(box, sigma, h, w)
+        src = layer
+        if sigma > 2.0:  # a downsampled blur reads whole f×f blocks of the layer padded with zeros
+            f = _downscale(sigma)
+            if f not in padded:
+                padded[f] = _pad_to(layer, f)
+            src = padded[f]
+        blurred = _blur_uniform(np.ascontiguousarray(src[r0:r1, c0:c1]), sigma)
+        b0, b1, b2, b3 = (int(v) for v in box)
+        accumulate_level(out[b0:b1, b2:b3], np.ascontiguousarray(blurred[b0 - r0:b1 - r0, b2 - c0:b3 - c0]),
+                         np.ascontiguousarray(level[b0:b1, b2:b3]), k)
     return out
 
 

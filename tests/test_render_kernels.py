@@ -62,3 +62,31 @@ def test_visible_box_is_the_bounding_box_of_alpha_above_the_threshold() -> None:
     layer[15, 2, 0] = 9.0  # a colour channel does not count
     layer[18, 1, 3] = 0.5  # at the threshold: not above it
     assert visible_box(layer, 0.5) == (3, 12, 7, 26)
+
+
+def _whole_layer_stack(layer: np.ndarray, sigma_px: np.ndarray) -> np.ndarray:
+    """The blur stack without windows: every level blurred over the whole layer (what blur_variable must equal)."""
+    from sim.render_kernels import accumulate_level, blur_levels
+    from sim.render_tube import STACK_SIGMAS_PX, _blur_uniform
+
+    level, lo, hi, _ = blur_levels(sigma_px, len(STACK_SIGMAS_PX))
+    out = np.zeros_like(layer)
+    for k in range(lo, hi + 1):
+        accumulate_level(out, np.ascontiguousarray(_blur_uniform(layer, STACK_SIGMAS_PX[k])), level, k)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_blurring_each_level_over_its_own_pixels_gives_the_whole_layer_result(seed: int) -> None:
+    from sim.render_tube import blur_variable
+
+    rng = np.random.default_rng(seed)
+    h, w = (int(v) for v in rng.integers(30, 140, 2) * 2)
+    layer = np.zeros((h, w, 4), np.float32)
+    layer[h // 4: 3 * h // 4, w // 5: 4 * w // 5] = rng.uniform(0, 255, (3 * h // 4 - h // 4, 4 * w // 5 - w // 5, 4))
+    # sigma rising along a diagonal from sharp to the cap, as along a defocused shaft
+    yy, xx = np.mgrid[0:h, 0:w]
+    sigma = (0.3 + 17.0 * ((xx / w + yy / h) / 2.0) ** rng.uniform(0.5, 2.0)).astype(np.float32)
+    # OpenCV's vector loops and their scalar tails round differently, so a pixel's last float32 bit can
+    # depend on where its row starts: equal to float rounding (the rendered uint8 frames are identical)
+    np.testing.assert_allclose(blur_variable(layer, sigma), _whole_layer_stack(layer, sigma), rtol=1e-6, atol=1e-4)
