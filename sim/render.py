@@ -76,6 +76,7 @@ def bow_points(elbow_m: NDArray[np.float64], tip_m: NDArray[np.float64], length_
     pts = elbow_m[None, :] + s[:, None] * chord[None, :] + (amp * _bow_shape(s))[:, None] * lateral[None, :]
     return pts, amp
 _BLOOD_BGR = np.array([30.0, 30.0, 110.0], np.float32)
+_warm = [False]  # the compiled loops' signatures are loaded once per process (MicroscopeRenderer._warm_up)
 _METAL_BGR = np.array([0.97, 0.98, 1.0], np.float32)
 
 
@@ -158,6 +159,22 @@ class MicroscopeRenderer:
         # held still (waiting, holding in the lumen) needs only the sensor passes on it.
         self._scene_key: tuple[object, ...] | None = None
         self._scene_frame: NDArray[np.uint8] | None = None
+        if not _warm[0]:
+            self._warm_up()
+            _warm[0] = True
+
+    def _warm_up(self) -> None:
+        """Load (or, after an install, compile) every compiled-loop signature a frame uses, once per process:
+        a few synthetic needles (high and blurred, in focus, bowed, in the lumen), so that no frame of a
+        trial waits for a compilation. Leaves no trace in what the renderer draws next."""
+        for height_m, in_lumen, bow in ((0.6e-3, False, False), (0.0, True, False), (0.02e-3, False, True)):
+            tip = np.array([0.3e-3, 0.1e-3, height_m])
+            elbow = tip + np.array([-0.5e-3, -0.2e-3, 0.55e-3])
+            holder = elbow + np.array([-2.0e-3, -0.8e-3, 2.5e-3])
+            length = float(np.linalg.norm(tip - elbow)) * (1.02 if bow else 1.0)
+            self.render(NeedleRenderState(holder_m=holder, elbow_m=elbow, tip_m=tip, tip_in_lumen=in_lumen,
+                                          tip_length_m=length), 0)
+        self._scene_key, self._scene_frame = None, None
 
     # --- public -----------------------------------------------------------------------------------------
 

@@ -90,3 +90,43 @@ def test_blurring_each_level_over_its_own_pixels_gives_the_whole_layer_result(se
     # OpenCV's vector loops and their scalar tails round differently, so a pixel's last float32 bit can
     # depend on where its row starts: equal to float rounding (the rendered uint8 frames are identical)
     np.testing.assert_allclose(blur_variable(layer, sigma), _whole_layer_stack(layer, sigma), rtol=1e-6, atol=1e-4)
+
+
+def _signature_counts() -> dict[str, int]:
+    import sim.render_kernels as kernels
+
+    return {name: len(obj.signatures) for name, obj in vars(kernels).items() if hasattr(obj, "signatures")}
+
+
+def test_a_new_renderer_has_loaded_every_compiled_loop_a_trial_uses() -> None:
+    """A trial's frames (approach, contact, lumen, lower wall, through, with and without eye motion) add no
+    kernel signature after construction: none of them waits for a compilation (in real time a stall)."""
+    from rvc_bt.transport.codec import RobotCommand
+    from sim.clock import LockstepClock
+    from sim.motion import EyeMotion
+    from sim.server import SimRig
+
+    rigs = [SimRig(3), SimRig(11, EyeMotion(60e-6, 0.3))]
+    before = _signature_counts()
+    assert all(n >= 1 for n in before.values()), before
+    for rig in rigs:
+        clock = LockstepClock()
+        home = rig.robot.needle().tip_m
+        u, v = rig.scene_info(1)["goal_candidates_px"][0]
+        target = ((u - 319.5) / 136.33e3 - home[0], (239.5 - v) / 136.33e3 - home[1])
+        q0 = np.array(rig.robot.q)
+        states = set()
+        for k in range(560):
+            dx, dy = target[0] - (rig.robot.q[0] - q0[0]), target[1] - (rig.robot.q[1] - q0[1])
+            aligned = abs(dx) < 2e-6 and abs(dy) < 2e-6
+            dq = (float(np.clip(6 * dx, -3e-3, 3e-3)), float(np.clip(6 * dy, -3e-3, 3e-3)),
+                  -0.4e-3 if aligned or k > 200 else 0.0, 0.0, 0.0)
+            rig.robot.submit(RobotCommand(seq=k, stamp_s=k / 60, deadline_s=(k + 3) / 60, dq=dq, sender="t"))
+            now = clock.now_s()
+            clock.advance()
+            rig.step(now, clock.now_s(), clock.frame_due())
+            states.add(rig._physics.state)
+            if rig._physics.state == "through":
+                break
+        assert {"contact", "in_lumen", "through"} <= states, states
+    assert _signature_counts() == before

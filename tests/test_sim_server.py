@@ -490,3 +490,16 @@ def test_pipelining_on_and_off_give_byte_identical_frames_truth_and_states(
     assert any('"estopped"' in s for s in serial[3])
     for name, a, b in zip(("frames", "truth", "states", "statuses"), serial, piped, strict=True):
         assert a == b, name
+
+
+def test_the_lockstep_client_never_drops_a_command_or_an_e_stop() -> None:
+    """The simulator waits for each command: Zenoh's default congestion control drops a put that finds the
+    transmit queue full for ~1 ms (a loaded machine), which stalled a lockstep run until its timeout."""
+    import zenoh
+
+    client = SimClient([loopback_endpoint()])
+    try:
+        for publisher in (client.commands, client.estops):
+            assert publisher._pub.congestion_control == zenoh.CongestionControl.BLOCK, publisher.key
+    finally:
+        client.close()

@@ -75,8 +75,10 @@ class SimClient:
         self.states = TypedSubscriber(self.session, self.keys.robot_state, RobotState, self._on_state)
         self.frame_sub = TypedSubscriber(self.session, self.keys.frame, Frame, self._on_frame)
         self.truth_sub = TypedSubscriber(self.session, self.keys.sim_truth, JsonMessage, self._on_truth)
-        self.commands = TypedPublisher(self.session, self.keys.robot_command, express=True)
-        self.estops = TypedPublisher(self.session, self.keys.estop, express=True)
+        # Never dropped in a full transmit queue (Zenoh's default drops after ~1 ms): the simulator waits for
+        # each command, and a lost one stalls the lockstep run (as the executive's DeviceLink).
+        self.commands = TypedPublisher(self.session, self.keys.robot_command, express=True, reliable_delivery=True)
+        self.estops = TypedPublisher(self.session, self.keys.estop, express=True, reliable_delivery=True)
         self.raw_commands = self.commands  # put_raw for garbage tests
 
     def _on_frame(self, frame: Frame) -> None:
