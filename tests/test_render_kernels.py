@@ -108,7 +108,10 @@ def test_a_new_renderer_has_loaded_every_compiled_loop_a_trial_uses() -> None:
 
     rigs = [SimRig(3), SimRig(11, EyeMotion(60e-6, 0.3))]
     before = _signature_counts()
-    assert all(n >= 1 for n in before.values()), before
+    # the loops called from Python (helpers called only by other loops have none when those load from cache)
+    entry_points = ("rasterize_tubes", "band_sigma", "shade_needle", "shade_shadow", "blur_levels",
+                    "accumulate_level", "band_table", "visible_box", "clip_span")
+    assert all(before[name] >= 1 for name in entry_points), before
     for rig in rigs:
         clock = LockstepClock()
         home = rig.robot.needle().tip_m
