@@ -58,6 +58,11 @@ class CameraModel:
         uv[..., 1] = cy - pts[..., 1] * self.px_per_m
         return uv
 
+    def project_xy(self, x_m: float, y_m: float) -> tuple[float, float]:
+        """`project` of one world point given as floats (the renderer's per-piece geometry, without arrays)."""
+        cx, cy = self.centre_px
+        return cx + x_m * self.px_per_m, cy - y_m * self.px_per_m
+
     def unproject(self, uv_px: NDArray[np.floating], z_m: float = 0.0) -> FloatArray:
         """Map pixels (..., 2) back to world points (..., 3) on the plane Z = z_m."""
         uv = np.asarray(uv_px, dtype=np.float64)

@@ -151,8 +151,6 @@ class MicroscopeRenderer:
         self._phases: dict[tuple[int, int], NDArray[np.uint8]] = {(0, 0): self._background}
         # The still retina under the vignette: the scene of every frame without eye motion starts from it.
         self._lit_still = self._light(self._retina_view(None))
-        self._cx, self._cy = self.camera.centre_px
-        self._px_per_m = self.camera.px_per_m
         self._clip_lo = (-MARGIN_PX, -MARGIN_PX)
         self._clip_hi = (self.camera.width_px + MARGIN_PX, self.camera.height_px + MARGIN_PX)
         # The last frame before illumination and noise, and the exact inputs it was drawn from: a needle
@@ -261,21 +259,15 @@ class MicroscopeRenderer:
         return float(retina_offset_m[0]) * s, -float(retina_offset_m[1]) * s
 
     def _retina_z(self, x_m: float, y_m: float, offset: NDArray[np.float64]) -> float:
-        """Height of the moved retina below the world point (x, y) (EyeGeometry.retina_height_m, in floats)."""
-        dx, dy = x_m - float(offset[0]), y_m - float(offset[1])
-        radius = self.scene.eye.retina_radius_m
-        return radius - math.sqrt(max(radius * radius - (dx * dx + dy * dy), 0.0)) + float(offset[2])
-
-    def _project(self, x_m: float, y_m: float) -> tuple[float, float]:
-        """CameraModel.project of one point, in floats."""
-        return self._cx + x_m * self._px_per_m, self._cy - y_m * self._px_per_m
+        """Height of the moved retina below the world point (x, y)."""
+        return float(self.scene.eye.retina_height_m(x_m - float(offset[0]), y_m - float(offset[1]))) + float(offset[2])
 
     def _needle_chain(self, needle: NeedleRenderState) -> list[_ChainPiece]:
         """(a, b, r_a, r_b, tipdist_a, tipdist_b) world pieces: the shaft clipped to the view, then the tip."""
         holder, elbow, tip = _vec(needle.holder_m), _vec(needle.elbow_m), _vec(needle.tip_m)
         tip_len, shaft_len = _dist(elbow, tip), _dist(holder, elbow)
         chain: list[_ChainPiece] = []
-        span = clip_segment(self._project(holder[0], holder[1]), self._project(elbow[0], elbow[1]),
+        span = clip_segment(self.camera.project_xy(holder[0], holder[1]), self.camera.project_xy(elbow[0], elbow[1]),
                             self._clip_lo, self._clip_hi)
         if span is not None and span[1] > span[0]:
             a, b = _lerp(holder, elbow, span[0]), _lerp(holder, elbow, span[1])
@@ -299,12 +291,12 @@ class MicroscopeRenderer:
     def _needle_layer(self, chain: list[_ChainPiece], in_lumen: bool) -> tuple[NDArray[np.uint8], int, int] | None:
         """The needle as a premultiplied BGRA uint8 layer (layer, x0, y0), or None when out of view."""
         cam = self.camera
-        s = self._px_per_m
+        s = cam.px_per_m
         pieces = []
         for a, b, ra, rb, da, db in chain:
             # A steep cylinder sends less of the coaxial light back into the objective: darker shaft.
             cos_tilt = math.hypot(b[0] - a[0], b[1] - a[1]) / max(_dist(a, b), 1e-12)
-            pieces.append(TubePiece(self._project(a[0], a[1]), self._project(b[0], b[1]), ra * s, rb * s, a[2],
+            pieces.append(TubePiece(cam.project_xy(a[0], a[1]), cam.project_xy(b[0], b[1]), ra * s, rb * s, a[2],
                                     b[2], da, db, cap0=True, cap1=db > 0.0, tone=0.55 + 0.45 * cos_tilt))
         law = BlurLaw(cam.base_sigma_px, cam.defocus_sigma_px_per_mm * 1e3, cam.focal_plane_z_m,
                       cam.depth_of_field_m / 2.0, cam.max_defocus_sigma_px)
@@ -332,7 +324,7 @@ class MicroscopeRenderer:
             strength = [look.shadow_strength * math.exp(-h / look.shadow_decay_height_m) for h in heights]
             if max(strength) < 0.02:
                 continue
-            uv = [self._project(p[0] + h * light_x, p[1] + h * light_y) for p, h in zip(pts, heights, strict=True)]
+            uv = [cam.project_xy(p[0] + h * light_x, p[1] + h * light_y) for p, h in zip(pts, heights, strict=True)]
             for i in range(n_sub):
                 pieces.append(TubePiece(uv[i], uv[i + 1], rads[i] * s, rads[i + 1] * s, heights[i], heights[i + 1],
                                         strength[i], strength[i + 1],

@@ -32,6 +32,14 @@ def _clamp(x: np.float32, lo: np.float32, hi: np.float32) -> np.float32:
 
 
 @numba.njit(cache=True, nogil=True)
+def _law_sigma(q: np.float32, centre: np.float32, dead: np.float32, base_px: np.float32, per_unit_px: np.float32,
+               cap_px: np.float32) -> np.float32:
+    """BlurLaw: sigma = min(base + per_unit·max(|q − centre| − dead, 0), cap), in float32."""
+    excess = max(abs(q - centre) - dead, _ZERO)
+    return min(base_px + excess * per_unit_px, cap_px)
+
+
+@numba.njit(cache=True, nogil=True)
 def rasterize_tubes(pieces: NDArray[np.float64], x0: int, y0: int, w: int, h: int, reach_px: float,
                     q_fill: np.float32) -> tuple[F32, F32, F32, F32, F32, F32]:
     """Coverage, lateral, q, aux, tone and signed distance of the union of `pieces` over [y0:y0+h, x0:x0+w].
@@ -122,8 +130,7 @@ def band_sigma(q: F32, base_px: float, per_unit_px: float, centre: float, dead: 
     upsample32, f32 = np.float32(0.25 * factor * factor), np.float32(factor)
     for j in range(h):
         for i in range(w):
-            excess = max(abs(q[j, i] - c32) - d32, _ZERO)
-            sigma = min(b32 + excess * p32, cap32)
+            sigma = _law_sigma(q[j, i], c32, d32, b32, p32, cap32)
             sharp = _clamp((fade_hi32 - sigma) / fade_span32, _ZERO, _ONE)
             if factor == 1:
                 blur[j, i], weight[j, i] = sigma, sharp
@@ -337,9 +344,8 @@ def band_table(pieces: NDArray[np.float64], base_px: float, per_unit_px: float, 
         t[2], t[3] = (t[2] + 0.5) / f - 0.5, (t[3] + 0.5) / f - 0.5
         t[4], t[5] = t[4] / f, t[5] / f
         q_fill = max(q_fill, max(t[6], t[7]))
-    # BlurLaw.sigma in float32, as NumPy computed it
-    excess = max(abs(np.float32(q_far) - np.float32(centre)) - np.float32(dead), np.float32(0.0))
-    sigma_far = min(np.float32(base_px) + excess * np.float32(per_unit_px), np.float32(cap_px))
+    sigma_far = _law_sigma(np.float32(q_far), np.float32(centre), np.float32(dead), np.float32(base_px),
+                           np.float32(per_unit_px), np.float32(cap_px))
     sigma_max = min(float(sigma_far), hi_px)
     reach = 3.0 * sigma_max / f + 2.0
     x_lo, y_lo, x_hi, y_hi = math.inf, math.inf, -math.inf, -math.inf

@@ -340,3 +340,9 @@ def test_a_still_needle_renders_as_if_drawn_afresh(scene: EyeScene) -> None:
         assert np.array_equal(cached.render(state, k, off), fresh.render(state, k, off)), k
     a, b = cached.render(still, 1), cached.render(still, 1)
     assert a is not b and np.array_equal(a, b)  # a new array each time: the caller may keep or draw on it
+
+
+def test_projecting_one_point_as_floats_matches_the_array_projection(scene: EyeScene) -> None:
+    cam = scene.camera
+    for x_m, y_m in ((0.0, 0.0), (1.3e-3, -0.7e-3), (-2.2e-3, 1.9e-3)):
+        assert cam.project_xy(x_m, y_m) == tuple(cam.project(np.array([x_m, y_m, 0.4e-3])))
