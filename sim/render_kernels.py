@@ -190,24 +190,37 @@ def shade_shadow(coverage: F32, strength: F32, weight: F32) -> F32:
 def blur_levels(sigma_px: F32, n_levels: int) -> tuple[F32, int, int, NDArray[np.int64]]:
     """Continuous index of each pixel's sigma into a blur stack of `n_levels` (linear below 1 px, log2
     above, clamped), the lowest and highest stack level any pixel draws on, and per level the box
-    (row0, row1, col0, col1; ends exclusive, row1 = 0 when empty) of the pixels that draw on it."""
+    (row0, row1, col0, col1; ends exclusive, row1 = 0 when empty) of the pixels that draw on it.
+
+    The boxes come from one bit per level and row and per level and column (a pixel sets the bits of the
+    one or two levels it draws on), so the per-pixel work is two ORs, not eight min/max on the box table.
+    """
     h, w = sigma_px.shape
     top = np.float32(n_levels - 1.0)
     level = np.empty((h, w), np.float32)
+    column_bits = np.zeros(w, np.int64)
     boxes = np.zeros((n_levels, 4), np.int64)
     boxes[:, 0], boxes[:, 2] = h, w
     lo, hi = top, _ZERO
     for j in range(h):
+        row_bits = 0
         for i in range(w):
             s = sigma_px[j, i]
             # float32(log2 in double) equals NumPy's float32 log2 here, and is ~2× faster than np.log2
             x = max(s, _ZERO) if s < _ONE else min(_ONE + np.float32(math.log2(s)), top)
             level[j, i] = x
             lo, hi = min(lo, x), max(hi, x)
-            k0 = int(math.floor(x))  # weight 1 − (x − k0) > 0 on level k0, x − k0 on k0 + 1 when above it
-            for k in range(k0, min(k0 + 2, n_levels) if x > k0 else k0 + 1):
-                boxes[k, 0], boxes[k, 1] = min(boxes[k, 0], j), max(boxes[k, 1], j + 1)
-                boxes[k, 2], boxes[k, 3] = min(boxes[k, 2], i), max(boxes[k, 3], i + 1)
+            k0 = int(x)  # x >= 0: weight 1 − (x − k0) > 0 on level k0, x − k0 on k0 + 1 when above it
+            bits = (3 << k0) if x > k0 else (1 << k0)
+            row_bits |= bits
+            column_bits[i] |= bits
+        for k in range(n_levels):
+            if row_bits >> k & 1:
+                boxes[k, 0], boxes[k, 1] = min(boxes[k, 0], j), j + 1
+    for i in range(w):
+        for k in range(n_levels):
+            if column_bits[i] >> k & 1:
+                boxes[k, 2], boxes[k, 3] = min(boxes[k, 2], i), i + 1
     return level, math.floor(lo), math.ceil(hi), boxes
 
 
@@ -374,3 +387,4 @@ def visible_box(layer: F32, threshold: float) -> tuple[int, int, int, int]:
                 r0, r1 = min(r0, j), max(r1, j + 1)
                 c0, c1 = min(c0, i), max(c1, i + 1)
     return r0, r1, c0, c1
+

@@ -64,6 +64,29 @@ def test_visible_box_is_the_bounding_box_of_alpha_above_the_threshold() -> None:
     assert visible_box(layer, 0.5) == (3, 12, 7, 26)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_each_blur_level_box_bounds_exactly_the_pixels_that_draw_on_that_level(seed: int) -> None:
+    from sim.render_kernels import blur_levels
+    from sim.render_tube import STACK_SIGMAS_PX
+
+    rng = np.random.default_rng(seed)
+    n = len(STACK_SIGMAS_PX)
+    sigma = rng.uniform(0.0, 24.0, (37, 53)).astype(np.float32)
+    sigma[rng.uniform(size=sigma.shape) < 0.7] = 0.5  # most pixels sharp: the upper levels' boxes shrink
+    sigma[5, 7], sigma[30, 40] = 1.0, 4.0  # exactly on a level: that level only
+    level, lo, hi, boxes = blur_levels(sigma, n)
+    expected_level = np.where(sigma < 1.0, np.maximum(sigma, 0.0),
+                              np.minimum(1.0 + np.log2(np.maximum(sigma, 1e-30)), n - 1.0)).astype(np.float32)
+    np.testing.assert_array_equal(level, expected_level)
+    assert (lo, hi) == (int(np.floor(level.min())), int(np.ceil(level.max())))
+    for k in range(n):
+        rows, cols = np.nonzero(np.maximum(1.0 - np.abs(level - k), 0.0) > 0.0)
+        if rows.size == 0:
+            assert boxes[k, 1] == 0, f"level {k}: no pixel draws on it, box {boxes[k]}"
+        else:
+            assert tuple(boxes[k]) == (rows.min(), rows.max() + 1, cols.min(), cols.max() + 1), f"level {k}"
+
+
 def _whole_layer_stack(layer: np.ndarray, sigma_px: np.ndarray) -> np.ndarray:
     """The blur stack without windows: every level blurred over the whole layer (what blur_variable must equal)."""
     from sim.render_kernels import accumulate_level, blur_levels
