@@ -275,6 +275,35 @@ def test_malformed_payload_is_a_wire_error_naming_the_problem(payload: bytes, ki
         assert word in message, f"{word!r} not in {message!r}"
 
 
+def _json_text_payload(text: str) -> bytes:
+    """A JsonMessage payload whose header is exactly `text` (to write literals json.dumps never writes)."""
+    m, v, t, _ = struct.unpack_from("<4sHHI", encode(JsonMessage("truth", {})))
+    return struct.pack("<4sHHI", m, v, t, len(text.encode())) + text.encode()
+
+
+@pytest.mark.parametrize(("literal", "path"), [
+    ('{"kind":"truth","data":{"a":[1.0,{"b":-Infinity}]}}', "data.a[1].b"),
+    ('{"kind":"truth","data":{"x":NaN}}', "data.x"),
+    ('{"kind":"truth","data":{"tip":[0.1,1e999]}}', "data.tip[1]"),  # overflows to inf when parsed
+    ('{"kind":"truth","data":{"big":1' + "0" * 320 + '.5}}', "data.big"),  # so does a long mantissa
+    ('{"kind":"truth","data":{"deep":{"er":[[2E+400]]}}}', "data.deep.er[0][0]"),
+])
+def test_json_message_with_a_non_finite_number_anywhere_is_refused_naming_its_path(literal: str, path: str) -> None:
+    result = decode(_json_text_payload(literal), JsonMessage)
+    assert isinstance(result, WireError), f"decoded {result!r}"
+    assert path in str(result) and "finite" in str(result)
+
+
+@pytest.mark.parametrize("text", [
+    '{"kind":"log","data":{"msg":"NaN or Infinity seen in 1e999 places"}}',  # only inside strings
+    '{"kind":"truth","data":{"small":1e-300,"edge":1.7976931348623157e308,"n":' + "9" * 400 + '}}',
+])
+def test_json_message_with_only_finite_numbers_decodes(text: str) -> None:
+    result = decode(_json_text_payload(text), JsonMessage)
+    assert isinstance(result, JsonMessage), str(result)
+    assert result.data == json.loads(text)["data"]
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=256))
 def test_random_bytes_never_raise(payload: bytes) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import statistics
 import subprocess
 import sys
 import time
@@ -14,7 +15,14 @@ import numpy as np
 import pytest
 from zenoh_util import loopback_endpoint, wait_until
 
-from rvc_bt.bench.sim_bench import SimClient, bench_sim, start_simulator, stop_simulator
+from rvc_bt.bench.sim_bench import (
+    TARGET_REALTIME_FACTOR,
+    SimClient,
+    bench_sim_runs,
+    start_simulator,
+    stop_simulator,
+)
+from rvc_bt.errors import UsageError
 from rvc_bt.model.description import RobotDescription
 from rvc_bt.transport.bus import query
 from rvc_bt.transport.codec import CameraInfo, EStop, JsonMessage, RobotCommand, RobotState, encode
@@ -287,15 +295,19 @@ def test_realtime_frames_at_30_hz_and_stops_on_deadline_and_estop() -> None:
         rate = (len(client.frame_digests) - n0) / (time.monotonic() - t0)
         assert 27.0 <= rate <= 33.0, f"{rate:.1f} frames/s"
         # commands at ~60 Hz with a 50 ms deadline, then silence
-        seq, deadline = 0, 0.0
+        # (a loaded host can stall either process past one 50 ms deadline: the robot must be seen moving
+        # during the stream, not necessarily in the very last state)
+        seq, deadline, moving = 0, 0.0, None
         for _ in range(30):
             stamp = time.time()
             deadline = stamp + 0.05
             client.command(seq, stamp, DOWN, deadline_s=deadline)
             seq += 1
             time.sleep(DT)
-        moving = client.states.latest()
-        assert moving is not None and moving.dq[2] < 0
+            latest = client.states.latest()
+            if latest is not None and latest.dq[2] < 0:
+                moving = latest
+        assert moving is not None, "the robot never moved while commands came at 60 Hz"
         stopped = client.states.wait_for(lambda s: s.dq == STILL, 1.0)
         assert stopped is not None and stopped.stamp_s - deadline <= 0.05
         # e-stop: zero velocity within 50 ms of the request, latched
@@ -316,10 +328,22 @@ def test_realtime_frames_at_30_hz_and_stops_on_deadline_and_estop() -> None:
 
 
 @pytest.mark.slow
-def test_bench_sim_reports_realtime_factor() -> None:
-    result = bench_sim(seed=0, duration_s=1.0)
-    assert result["steps"] == 60 and result["frames"] >= 29
-    assert result["realtime_factor"] > 0 and result["frames_per_s"] > 0
+def test_bench_sim_reports_the_median_factor_the_physics_only_factor_and_the_verdict() -> None:
+    result = bench_sim_runs(seed=0, duration_s=1.0, repeats=2)
+    run = result["runs"][0]
+    assert run["steps"] == 60 and run["frames"] >= 29 and run["render"]
+    assert run["realtime_factor"] > 0 and run["frames_per_s"] > 0
+    assert result["realtime_factor_runs"] == [r["realtime_factor"] for r in result["runs"]]
+    assert result["realtime_factor"] == statistics.median(result["realtime_factor_runs"])
+    physics = result["physics_only_run"]
+    assert not physics["render"] and physics["frames"] == 0  # --no-render publishes no frame
+    assert result["physics_only_realtime_factor"] == physics["realtime_factor"]
+    assert result["target_met"] == (result["realtime_factor"] >= TARGET_REALTIME_FACTOR)
+
+
+def test_bench_sim_refuses_a_repeat_count_below_one_before_starting_anything() -> None:
+    with pytest.raises(UsageError, match="--repeat must be at least 1, got 0"):
+        bench_sim_runs(seed=0, duration_s=1.0, repeats=0)
 
 
 # -- pipelining: the next step computed before its command, identical to the serial path ---------------

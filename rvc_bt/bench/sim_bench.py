@@ -8,6 +8,7 @@ The simulator runs as a child process (`python -m sim`): rvc_bt never imports `s
 from __future__ import annotations
 
 import hashlib
+import statistics
 import sys
 import threading
 import time
@@ -18,7 +19,7 @@ from typing import Any
 import zenoh
 
 from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
-from rvc_bt.errors import DeviceError
+from rvc_bt.errors import DeviceError, UsageError
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
 from rvc_bt.transport.codec import EStop, Frame, JsonMessage, RobotCommand, RobotState
 from rvc_bt.transport.frame_timing import frame_due, wait_frame_stamped
@@ -239,6 +240,32 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
         if client is not None:
             client.close()
         stop_simulator(proc)
+
+
+TARGET_REALTIME_FACTOR = 10.0  # the floor of issue 3: simulated seconds per wall second, rendering
+
+
+def bench_sim_runs(seed: int, duration_s: float, repeats: int = 3) -> dict[str, Any]:
+    """`repeats` runs of `bench_sim` with rendering (each on its own simulator) and one physics-only run.
+
+    Reports the median realtime factor (a shared host swings single runs by ±20 %), every run's value, the
+    physics-only factor and the share of wall time rendering takes, and whether the median meets
+    `TARGET_REALTIME_FACTOR`.
+    """
+    if repeats < 1:
+        raise UsageError(f"bench sim: --repeat must be at least 1, got {repeats}")
+    runs = [bench_sim(seed, duration_s) for _ in range(repeats)]
+    physics = bench_sim(seed, duration_s, render=False)
+    factors = [r["realtime_factor"] for r in runs]
+    median = statistics.median(factors)
+    return {"realtime_factor": median, "realtime_factor_runs": factors, "realtime_factor_min": min(factors),
+            "realtime_factor_max": max(factors),
+            "frames_per_s": statistics.median(r["frames_per_s"] for r in runs),
+            "physics_only_realtime_factor": physics["realtime_factor"],
+            "render_share_of_wall": max(0.0, 1.0 - median / physics["realtime_factor"]),
+            "target_realtime_factor": TARGET_REALTIME_FACTOR, "target_met": median >= TARGET_REALTIME_FACTOR,
+            "steps": runs[0]["steps"], "frames": runs[0]["frames"], "sim_s": runs[0]["sim_s"], "seed": seed,
+            "repeats": repeats, "runs": runs, "physics_only_run": physics}
 
 
 if __name__ == "__main__":

@@ -20,6 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--procedures", type=int, default=5, help="mpc: number of randomized procedures")
     parser.add_argument("--horizon", type=int, default=10, help="mpc: horizon length in control steps")
     parser.add_argument("--duration", type=float, default=10.0, help="sim: simulated seconds to run")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="sim: runs with rendering to take the median of (each on a fresh simulator; default 3)")
     parser.add_argument("--trials", type=int, default=None,
                         help=f"trials, soak: number of simulated eyes (default {DEFAULT_TRIALS}); latency: eyes run "
                              f"one after another (default {DEFAULT_LATENCY_EYES}: ~{DEFAULT_LATENCY_EYES * 240} "
@@ -54,12 +56,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"  RCM error max      {summary['rcm_error_max_um']:.2f} µm   statuses {summary['statuses']}")
         ok = summary["rcm_error_max_um"] <= 10.0 and set(summary["statuses"]) == {"solved"}
     elif args.which == "sim":
-        from rvc_bt.bench.sim_bench import bench_sim
+        from rvc_bt.bench.sim_bench import bench_sim_runs
 
-        summary = bench_sim(seed=args.seed, duration_s=args.duration)
-        print(f"Simulator (lockstep, rendering, over Zenoh): realtime factor {summary['realtime_factor']:.1f}, "
-              f"{summary['frames_per_s']:.0f} frames/s")
-        ok = True
+        summary = bench_sim_runs(seed=args.seed, duration_s=args.duration, repeats=args.repeat)
+        runs = ", ".join(f"{f:.1f}" for f in summary["realtime_factor_runs"])
+        verdict = "met" if summary["target_met"] else "NOT met"
+        print(f"Simulator (lockstep, rendering, over Zenoh): seed {args.seed}, {summary['sim_s']:.0f} s simulated, "
+              f"{summary['repeats']} runs")
+        print(f"  realtime factor    median {summary['realtime_factor']:.1f}   runs {runs}   "
+              f"target >= {summary['target_realtime_factor']:.0f}: {verdict}")
+        print(f"  frames/s           median {summary['frames_per_s']:.0f}")
+        print(f"  physics only       realtime factor {summary['physics_only_realtime_factor']:.1f} "
+              f"(rendering takes {100 * summary['render_share_of_wall']:.0f} % of the wall time)")
+        ok = True  # a measurement: the verdict is printed and in the JSON (a busy host swings it)
     elif args.which == "trials":
         from rvc_bt.bench.trials import bench_trials, trials_ok, trials_table
 

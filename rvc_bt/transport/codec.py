@@ -279,9 +279,30 @@ def _fields_goal(src: Mapping[str, Any]) -> dict[str, Any]:
             "stamp_s": _float(src, "stamp_s")}
 
 
+class _NonFinite(ValueError):
+    """Raised while parsing a JsonMessage header at the first number that is NaN or infinite."""
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if value - value != 0.0:  # inf or NaN (a literal that overflows, as 1e999)
+        raise _NonFinite(text)
+    return value
+
+
+def _no_constant(text: str) -> float:
+    raise _NonFinite(text)
+
+
+# Parses JSON refusing NaN, Infinity and numbers that overflow to infinity, as it reads them (~5 µs on a
+# truth record, a sixth of walking the parsed data for them); the walk then only runs to name the field.
+_FINITE_JSON = json.JSONDecoder(parse_float=_finite_float, parse_constant=_no_constant)
+
+
 def _fields_json(src: Mapping[str, Any], finite_checked: bool = False) -> dict[str, Any]:
-    """`finite_checked`: the caller serializes with NaN and infinity refused (encode), so the data is not
-    walked here first; the encoder names the bad field if that serialization fails."""
+    """`finite_checked`: the caller knows the data holds no NaN or infinity (encode serializes with them
+    refused and names the bad field if that fails; decode parsed it with `_FINITE_JSON`), so the data is
+    not walked here."""
     data = _get(src, "data")
     if not isinstance(data, dict):
         raise _FieldError("data", "a JSON object", data)
@@ -477,8 +498,16 @@ def _decode_view(view: memoryview, want: int | None) -> object | str:
     if end > len(view):
         return (f"header: expected {header_len} bytes, only {len(view) - PREFIX_BYTES} follow the prefix "
                 "(truncated)")
+    finite_checked = False
     try:
-        header = json.loads(bytes(view[PREFIX_BYTES:end]).decode("utf-8"))
+        text = bytes(view[PREFIX_BYTES:end]).decode("utf-8")
+        if kind is JsonMessage:
+            try:
+                header, finite_checked = _FINITE_JSON.decode(text), True
+            except _NonFinite:  # parse it as it is: _fields_json's walk names the field
+                header = json.loads(text)
+        else:
+            header = json.loads(text)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         return f"header: expected a UTF-8 JSON object, got undecodable text ({exc})"
     if not isinstance(header, dict):
@@ -488,7 +517,7 @@ def _decode_view(view: memoryview, want: int | None) -> object | str:
         return _decode_frame(header, blob)
     if len(blob):
         return f"payload: expected no bytes after the header for {kind.__name__}, got {len(blob)}"
-    fields = _FIELDS[kind](header)
+    fields = _fields_json(header, finite_checked) if kind is JsonMessage else _FIELDS[kind](header)
     if kind is RobotDescription:
         fields["frames"] = ToolFrames(**fields["frames"])
     try:
