@@ -304,12 +304,12 @@ class SimRobot:
         cached = self._needle_cache
         if cached is not None and cached[0] == key:
             return cached[1]
-        kin = self.model.kinematics(self.q)
+        pose = self.model.needle_pose(self.q)
         points = NeedlePoints(
-            holder_m=kin.shaft_origin_m,
-            elbow_m=kin.elbow_m,
-            tip_m=kin.tip_m,
-            rcm_error_m=float(np.linalg.norm(self.model.rcm_error(kin))),
+            holder_m=pose.shaft_origin_m,
+            elbow_m=pose.elbow_m,
+            tip_m=pose.tip_m,
+            rcm_error_m=float(np.linalg.norm(self.model.rcm_error(pose))),
         )
         self._needle_cache = (key, points)
         return points

@@ -50,6 +50,15 @@ def test_jacobians_match_finite_differences(robot: RobotModel, seed: int) -> Non
         np.testing.assert_allclose((robot.rcm_error(kin2) - err) / step, robot.rcm_jacobian(kin)[:, i], atol=1e-5)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_needle_pose_is_the_kinematics_positions_without_jacobians(robot: RobotModel, seed: int) -> None:
+    q = np.random.default_rng(seed).uniform(-1, 1, 5) * np.array([2e-3, 2e-3, 2e-3, 0.05, 0.05])
+    pose, kin = robot.needle_pose(q), robot.kinematics(q)
+    for name in ("tip_m", "elbow_m", "shaft_origin_m", "shaft_axis"):
+        np.testing.assert_array_equal(getattr(pose, name), getattr(kin, name), err_msg=name)
+    np.testing.assert_array_equal(robot.rcm_error(pose), robot.rcm_error(kin))
+
+
 def test_missing_tool_frame_is_named(robot_description: RobotDescription) -> None:
     bad = RobotDescription(robot_description.urdf, robot_description.trocar_m, frames=ToolFrames(tip="no_such_tip"))
     with pytest.raises(RobotModelError) as info:

@@ -32,6 +32,16 @@ class Kinematics:
     shaft_jacobian: Array  # 6 x nv at the shaft origin, LOCAL_WORLD_ALIGNED (linear; angular)
 
 
+@dataclass(frozen=True)
+class NeedlePose:
+    """Where the needle is at one configuration (no Jacobians), world frame, metres: what a device needs."""
+
+    tip_m: Array
+    elbow_m: Array
+    shaft_origin_m: Array
+    shaft_axis: Array
+
+
 class RobotModel:
     """A Pinocchio model with the tool frames resolved and limits checked once at construction."""
 
@@ -102,7 +112,17 @@ class RobotModel:
             shaft_jacobian=np.array(j_shaft),
         )
 
-    def rcm_error(self, kin: Kinematics) -> Array:
+    def needle_pose(self, q: Array) -> NeedlePose:
+        """The tool frames' positions at q without the Jacobians `kinematics` adds (a third of its cost)."""
+        q = np.ascontiguousarray(q, dtype=float)
+        model, data = self.model, self.data
+        pin.framesForwardKinematics(model, data, q)
+        shaft = data.oMf[self._frame_ids["shaft"]]
+        return NeedlePose(tip_m=np.array(data.oMf[self._frame_ids["tip"]].translation),
+                          elbow_m=np.array(data.oMf[self._frame_ids["elbow"]].translation),
+                          shaft_origin_m=np.array(shaft.translation), shaft_axis=np.array(shaft.rotation[:, 0]))
+
+    def rcm_error(self, kin: Kinematics | NeedlePose) -> Array:
         """Vector from the shaft line's closest point to the trocar (zero when the RCM holds)."""
         offset = self.trocar_m - kin.shaft_origin_m
         return offset - kin.shaft_axis * float(kin.shaft_axis @ offset)
