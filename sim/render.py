@@ -75,9 +75,11 @@ def bow_points(elbow_m: NDArray[np.float64], tip_m: NDArray[np.float64], length_
     s = np.linspace(0.0, 1.0, BOW_PIECES + 1)
     pts = elbow_m[None, :] + s[:, None] * chord[None, :] + (amp * _bow_shape(s))[:, None] * lateral[None, :]
     return pts, amp
+
+
 _BLOOD_BGR = np.array([30.0, 30.0, 110.0], np.float32)
-_warm = [False]  # the compiled loops' signatures are loaded once per process (MicroscopeRenderer._warm_up)
 _METAL_BGR = np.array([0.97, 0.98, 1.0], np.float32)
+_warm = [False]  # the compiled loops' signatures are loaded once per process (MicroscopeRenderer._warm_up)
 
 
 @dataclass(frozen=True)

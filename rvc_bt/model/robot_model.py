@@ -19,20 +19,6 @@ Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class Kinematics:
-    """Poses of the needle at one configuration, world frame, SI units."""
-
-    tip_m: Array
-    tip_axis: Array
-    elbow_m: Array
-    shaft_origin_m: Array
-    shaft_axis: Array
-    tip_jacobian: Array  # 3 x nv, linear velocity of the tip
-    tip_axis_jacobian: Array  # 3 x nv, d(tip_axis)/dq
-    shaft_jacobian: Array  # 6 x nv at the shaft origin, LOCAL_WORLD_ALIGNED (linear; angular)
-
-
-@dataclass(frozen=True)
 class NeedlePose:
     """Where the needle is at one configuration (no Jacobians), world frame, metres: what a device needs."""
 
@@ -40,6 +26,16 @@ class NeedlePose:
     elbow_m: Array
     shaft_origin_m: Array
     shaft_axis: Array
+
+
+@dataclass(frozen=True)
+class Kinematics(NeedlePose):
+    """The needle's pose at one configuration with the tip axis and the Jacobians the controller needs."""
+
+    tip_axis: Array
+    tip_jacobian: Array  # 3 x nv, linear velocity of the tip
+    tip_axis_jacobian: Array  # 3 x nv, d(tip_axis)/dq
+    shaft_jacobian: Array  # 6 x nv at the shaft origin, LOCAL_WORLD_ALIGNED (linear; angular)
 
 
 class RobotModel:
@@ -122,7 +118,7 @@ class RobotModel:
                           elbow_m=np.array(data.oMf[self._frame_ids["elbow"]].translation),
                           shaft_origin_m=np.array(shaft.translation), shaft_axis=np.array(shaft.rotation[:, 0]))
 
-    def rcm_error(self, kin: Kinematics | NeedlePose) -> Array:
+    def rcm_error(self, kin: NeedlePose) -> Array:
         """Vector from the shaft line's closest point to the trocar (zero when the RCM holds)."""
         offset = self.trocar_m - kin.shaft_origin_m
         return offset - kin.shaft_axis * float(kin.shaft_axis @ offset)
