@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import statistics
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from rvc_bt.bench.sim_bench import (
     TARGET_REALTIME_FACTOR,
     SimClient,
     bench_sim_runs,
+    process_cpu_s,
     start_simulator,
     stop_simulator,
 )
@@ -339,6 +341,24 @@ def test_bench_sim_reports_the_median_factor_the_physics_only_factor_and_the_ver
     assert not physics["render"] and physics["frames"] == 0  # --no-render publishes no frame
     assert result["physics_only_realtime_factor"] == physics["realtime_factor"]
     assert result["target_met"] == (result["realtime_factor"] >= TARGET_REALTIME_FACTOR)
+    # The simulator is a busy child process: it used CPU during every run, and the medians come from the runs.
+    assert all(r["simulator_cpu_share"] is not None and r["simulator_cpu_share"] > 0.05 for r in result["runs"])
+    assert result["simulator_cpu_share"] == statistics.median(r["simulator_cpu_share"] for r in result["runs"])
+    assert result["client_cpu_share"] > 0
+    for when in ("before", "after"):
+        reference = result["host_reference"][when]
+        assert reference["python_loop_ms"] > 0 and reference["opencv_frame_pass_ms"] > 0
+
+
+def test_process_cpu_s_counts_this_process_s_work_and_none_for_a_process_that_does_not_exist() -> None:
+    before = process_cpu_s(os.getpid())
+    deadline = time.process_time() + 0.05
+    spins = 0
+    while time.process_time() < deadline:  # 50 ms of CPU
+        spins += 1
+    after = process_cpu_s(os.getpid())
+    assert spins > 0 and before is not None and after is not None and after - before >= 0.03
+    assert process_cpu_s(2 ** 22 + 12345) is None  # above Linux's pid_max limit: never a process
 
 
 def test_bench_sim_refuses_a_repeat_count_below_one_before_starting_anything() -> None:

@@ -8,16 +8,18 @@ The simulator runs as a child process (`python -m sim`): rvc_bt never imports `s
 from __future__ import annotations
 
 import hashlib
+import os
 import statistics
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
 
+from rvc_bt.bench.host_speed import host_reference
 from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.errors import DeviceError, UsageError
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
@@ -229,19 +231,36 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
         descent = [0.0, 0.0, -0.3e-3, 0.0, 0.0]
         hold = [0.0] * 5
         frames_before = client.frame_count
+        sim_cpu_before, own_cpu_before = process_cpu_s(proc.pid), time.process_time()
         start = time.perf_counter()
         client.run_script(lambda seq: descent if seq < steps // 2 else hold, steps)
         wall = time.perf_counter() - start
+        sim_cpu_after, own_cpu_after = process_cpu_s(proc.pid), time.process_time()
         frames = client.frame_count - frames_before
         sim_s = steps * CONTROL_PERIOD_S
+        sim_cpu = None if sim_cpu_before is None or sim_cpu_after is None else sim_cpu_after - sim_cpu_before
         return {"realtime_factor": sim_s / wall, "frames_per_s": frames / wall, "steps": steps,
-                "frames": frames, "sim_s": sim_s, "wall_s": wall, "seed": seed, "render": render}
+                "frames": frames, "sim_s": sim_s, "wall_s": wall, "seed": seed, "render": render,
+                "simulator_cpu_share": None if sim_cpu is None else sim_cpu / wall,
+                "client_cpu_share": (own_cpu_after - own_cpu_before) / wall}
     finally:
         if client is not None:
             client.close()
         stop_simulator(proc)
 
 
+def process_cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) process `pid` has used so far; None where /proc has no such
+    entry (not Linux, or the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()  # after "pid (comm)": state is field 3
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_PER_S  # utime, stime (fields 14, 15)
+
+
+_CLOCK_TICKS_PER_S = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
 TARGET_REALTIME_FACTOR = 10.0  # the floor of issue 3: simulated seconds per wall second, rendering
 
 
@@ -254,8 +273,10 @@ def bench_sim_runs(seed: int, duration_s: float, repeats: int = 3) -> dict[str, 
     """
     if repeats < 1:
         raise UsageError(f"bench sim: --repeat must be at least 1, got {repeats}")
+    host_before = host_reference()
     runs = [bench_sim(seed, duration_s) for _ in range(repeats)]
     physics = bench_sim(seed, duration_s, render=False)
+    host_after = host_reference()
     factors = [r["realtime_factor"] for r in runs]
     median = statistics.median(factors)
     return {"realtime_factor": median, "realtime_factor_runs": factors, "realtime_factor_min": min(factors),
@@ -265,7 +286,15 @@ def bench_sim_runs(seed: int, duration_s: float, repeats: int = 3) -> dict[str, 
             "render_share_of_wall": max(0.0, 1.0 - median / physics["realtime_factor"]),
             "target_realtime_factor": TARGET_REALTIME_FACTOR, "target_met": median >= TARGET_REALTIME_FACTOR,
             "steps": runs[0]["steps"], "frames": runs[0]["frames"], "sim_s": runs[0]["sim_s"], "seed": seed,
-            "repeats": repeats, "runs": runs, "physics_only_run": physics}
+            "repeats": repeats, "runs": runs, "physics_only_run": physics,
+            "simulator_cpu_share": _median_or_none(r["simulator_cpu_share"] for r in runs),
+            "client_cpu_share": statistics.median(r["client_cpu_share"] for r in runs),
+            "host_reference": {"before": host_before, "after": host_after}}
+
+
+def _median_or_none(values: Iterable[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return statistics.median(known) if known else None
 
 
 if __name__ == "__main__":

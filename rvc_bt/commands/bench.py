@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +69,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"  frames/s           median {summary['frames_per_s']:.0f}")
         print(f"  physics only       realtime factor {summary['physics_only_realtime_factor']:.1f} "
               f"(rendering takes {100 * summary['render_share_of_wall']:.0f} % of the wall time)")
+        sim_cpu = summary["simulator_cpu_share"]
+        print(f"  CPU (cores busy)   simulator {'n/a' if sim_cpu is None else f'{sim_cpu:.2f}'}, "
+              f"bench client {summary['client_cpu_share']:.2f}, of {os.cpu_count()}")
+        host = summary["host_reference"]
+        print("  host reference     " + "; ".join(
+            f"{when}: Python loop {ref['python_loop_ms']:.1f} ms, OpenCV frame pass "
+            f"{ref['opencv_frame_pass_ms']:.3f} ms" for when, ref in host.items())
+            + " (lower is faster; compare between runs and hosts)")
         ok = True  # a measurement: the verdict is printed and in the JSON (a busy host swings it)
     elif args.which == "trials":
         from rvc_bt.bench.trials import bench_trials, trials_ok, trials_table
