@@ -1,6 +1,6 @@
 """The `rvc-bt` command line: parses arguments, configures logging, dispatches to rvc_bt.commands.*.
 
-Exit codes (DESIGN.md): 0 success, 1 the procedure or evaluation failed, 2 bad usage or bad input.
+Exit codes (docs/design.md): 0 success, 1 the procedure or evaluation failed, 2 bad usage or bad input.
 """
 
 from __future__ import annotations

@@ -7,6 +7,12 @@ them to exit codes and print a message that names the subject, what failed, and 
 from __future__ import annotations
 
 
+def short_repr(value: object, limit: int = 60) -> str:
+    """`repr(value)` cut to `limit` characters (ending in "..."): a bad value quoted in an error message."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class RvcError(Exception):
     """Base of every error rvc-bt raises on purpose."""
 

@@ -1,7 +1,7 @@
 """The simulator device process: the whole simulated rig (robot, eye, microscope) served on Zenoh.
 
 `SimRig` is the rig without the network: one `step()` integrates the robot, runs the needle–tissue physics,
-renders a frame when one is due and builds the truth record. `SimServer` puts it on the keys of DESIGN.md:
+renders a frame when one is due and builds the truth record. `SimServer` puts it on the keys of docs/design.md:
 publishes frame / robot_state / sim_truth, serves robot_description / camera_info / sim_control, and
 subscribes to robot_command and estop. Lockstep (default): one step per command whose seq equals the
 current state seq; real time: a wall-clock loop at 60 Hz. See docs/sim.md for the protocol.

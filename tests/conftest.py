@@ -1,6 +1,11 @@
-"""Shared fixtures: the simulated robot's description and model (tests may read sim/; rvc_bt may not)."""
+"""Shared fixtures: the simulated robot's description and model (tests may read sim/; rvc_bt may not), and
+`nothing_starts` for the commands' bad-input checks."""
 
 from __future__ import annotations
+
+import signal
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 import structlog
@@ -29,3 +34,40 @@ def robot_description(robot_spec: NeedleRobotSpec) -> RobotDescription:
 @pytest.fixture(scope="session")
 def robot(robot_description: RobotDescription) -> RobotModel:
     return RobotModel(robot_description)
+
+
+@pytest.fixture
+def nothing_starts(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[str]]:
+    """Replace every entry that would start a trial, a simulator, a bench, an evaluation or a report with one
+    that records the call and fails: a command refusing bad input must refuse before any of them.
+
+    `run` installs its SIGINT/SIGTERM handlers in this process; they are put back afterwards.
+    """
+    import rvc_bt.bench.latency
+    import rvc_bt.bench.mpc_bench
+    import rvc_bt.bench.sim_bench
+    import rvc_bt.bench.soak
+    import rvc_bt.bench.trials
+    import rvc_bt.evaluation.tip_eval
+    import rvc_bt.executive.session
+    import rvc_bt.report.build
+
+    started: list[str] = []
+
+    def refuse(name: str) -> Callable[..., Any]:
+        def call(*_args: Any, **_kwargs: Any) -> Any:
+            started.append(name)
+            raise AssertionError(f"{name} started although the input was bad")
+        return call
+
+    for module, name in ((rvc_bt.executive.session, "run_trial"), (rvc_bt.bench.mpc_bench, "bench_mpc"),
+                         (rvc_bt.bench.sim_bench, "bench_sim_runs"), (rvc_bt.bench.trials, "bench_trials"),
+                         (rvc_bt.bench.latency, "bench_latency"), (rvc_bt.bench.soak, "soak"),
+                         (rvc_bt.evaluation.tip_eval, "evaluate_tip"), (rvc_bt.report.build, "build_report")):
+        monkeypatch.setattr(module, name, refuse(name))
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield started
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)

@@ -64,10 +64,11 @@ def test_bench_latency_runs_three_eyes_unless_told(monkeypatch: pytest.MonkeyPat
 
     seen: list[tuple[int, int]] = []
 
+    samples = {"n": 240, "median": 1.8, "mean": 1.9, "p95": 2.5, "p99": 3.0, "max": 4.0}
+
     def fake(seed: int, _tree: Path, trials: int = 1) -> dict:
         seen.append((seed, trials))
-        empty = {"n": 0, "median": None}
-        return {"frame_to_command_ms": empty, "frame_to_command_cnn_ms": empty}
+        return {"frame_to_command_ms": samples, "frame_to_command_cnn_ms": {"n": 0, "median": None}}
 
     monkeypatch.setattr(latency, "bench_latency", fake)
     parser = argparse.ArgumentParser()
@@ -75,5 +76,7 @@ def test_bench_latency_runs_three_eyes_unless_told(monkeypatch: pytest.MonkeyPat
     assert bench.run(parser.parse_args(["latency", "--seed", "4"])) == 0
     assert bench.run(parser.parse_args(["latency", "--trials", "7"])) == 0
     assert seen == [(4, 3), (0, 7)]
+    samples = {"n": 0, "median": None}  # a bench that measured nothing failed (exit 1), whatever the trials
+    assert bench.run(parser.parse_args(["latency", "--trials", "1"])) == 1
     assert parser.parse_args(["trials"]).trials is None  # resolved to DEFAULT_TRIALS by run()
     assert bench.DEFAULT_TRIALS == 200

@@ -74,7 +74,38 @@ def test_executive_never_reads_ground_truth(path: Path) -> None:
     assert not offenders, f"{rel} touches the simulator's truth key: {offenders} (only {ALLOWED} may)"
 
 
+def _bench_imports(tree: ast.AST) -> list[tuple[int, str]]:
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        found += [(node.lineno, n) for n in names if n == "rvc_bt.bench" or n.startswith("rvc_bt.bench.")][:1]
+    return found
+
+
+# The bench's lockstep client (SimClient) waits for a truth record after every step: a command that drives
+# a robot through it would never work against a real device. Only evaluation code (which may read truth) and
+# the bench command may import the package.
+BENCH_IMPORTERS = ("rvc_bt/bench/", "rvc_bt/evaluation/", "rvc_bt/commands/bench.py")
+
+
+@pytest.mark.parametrize("path", _sources(), ids=_rel)
+def test_only_the_bench_command_imports_the_bench_package(path: Path) -> None:
+    rel = _rel(path)
+    if rel.startswith(BENCH_IMPORTERS):
+        return
+    offenders = _bench_imports(ast.parse(path.read_text(), filename=rel))
+    assert not offenders, f"{rel} imports the bench package: {offenders} (only {BENCH_IMPORTERS} may)"
+
+
 def test_the_checks_catch_a_violation() -> None:
     bad = ast.parse("import sim.scene\nfrom sim import render\nx = keys.sim_truth\ny = 'rvc/sim/truth'\n")
     assert [m for _, m in _sim_imports(bad)] == ["sim.scene", "sim"]
     assert len(_truth_reads(bad)) == 2
+    bench = ast.parse("from rvc_bt.bench.sim_bench import SimClient\nimport rvc_bt.bench.trials\n"
+                      "from rvc_bt import bench\n")
+    assert [m for _, m in _bench_imports(bench)] == ["rvc_bt.bench.sim_bench", "rvc_bt.bench.trials", "rvc_bt.bench"]

@@ -4,21 +4,22 @@ the real simulator process (Zenoh, lockstep)."""
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import structlog
 
-from rvc_bt.bench.sim_bench import SimClient, free_loopback_endpoint, start_simulator, stop_simulator
+from rvc_bt.cli import main
 from rvc_bt.commands.calibrate import calibrate_over
+from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.errors import UsageError
-from rvc_bt.model.description import RobotDescription
+from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.model.robot_model import RobotModel
 from rvc_bt.perception.calibration import CameraRobotCalibration
 from rvc_bt.perception.calibration_routine import CalibrationSettings
-from rvc_bt.transport.bus import query
-from rvc_bt.transport.codec import CameraInfo
+from rvc_bt.transport.session import TransportConfig
 from sim.camera_model import CameraModel
 
 TRUE = np.array([[136.0e3, 800.0, 321.0], [-500.0, -136.6e3, 238.0]])
@@ -109,19 +110,18 @@ def test_missing_file_says_how_to_make_one(tmp_path: Path) -> None:
 def test_routine_over_the_simulator_fits_the_true_camera() -> None:
     # Seed 21's grid once made the warm-started QP report "infeasible" at five corners (zero velocity
     # for a tick each); a cold re-solve of the same QP is feasible, so no tick may stop the robot now.
+    # The routine talks to the device as the executive does (DeviceLink: no truth key), as on a real robot.
     endpoint = free_loopback_endpoint()
     proc = start_simulator(["--seed", "21", "--listen", endpoint])
-    client = None
+    link = None
     try:
-        client = SimClient([endpoint], digest_frames=False)
-        client.wait_ready()
-        camera = query(client.session, client.keys.camera_info, CameraInfo, 10.0)
-        robot = RobotModel(query(client.session, client.keys.robot_description, RobotDescription, 10.0))
+        link = DeviceLink(TransportConfig(connect=(endpoint,)))
+        info = link.fetch_info()
         with structlog.testing.capture_logs() as logs:
-            routine = calibrate_over(client, robot, camera, CalibrationSettings())
+            routine = calibrate_over(link, RobotModel(info.description), info.camera, CalibrationSettings())
     finally:
-        if client is not None:
-            client.close()
+        if link is not None:
+            link.close()
         stop_simulator(proc)
     assert not routine.failed, routine.progress.message
     assert [e for e in logs if e["event"] == "mpc_zero_velocity"] == []
@@ -130,3 +130,19 @@ def test_routine_over_the_simulator_fits_the_true_camera() -> None:
     assert cal.residual_px <= 0.5
     grid = np.array([(x, y) for x in np.linspace(-1.5e-3, 1.5e-3, 5) for y in np.linspace(-1e-3, 1e-3, 5)])
     assert float(np.abs(cal.project(grid) - CameraModel().project(grid)).max()) <= 1.0
+
+
+@pytest.mark.parametrize(("flags", "words"), [
+    (["--working-height-mm", "-0.4"], "--working-height-mm -0.4"),  # inside the retina: the skill refuses it too
+    (["--working-height-mm", "nan"], "--working-height-mm nan"),
+    (["--extent-mm", "5"], "--extent-mm 5.0"),
+    (["--grid", "40"], "--grid 40"),
+    (["--max-residual-px", "0"], "--max-residual-px 0.0"),
+])
+def test_cli_refuses_settings_outside_the_calibrate_skill_s_bounds_before_starting(
+        flags: list[str], words: str, capsys: pytest.CaptureFixture[str]) -> None:
+    started = time.monotonic()
+    assert main(["calibrate", *flags]) == 2
+    err = capsys.readouterr().err
+    assert words in err, err
+    assert time.monotonic() - started < 1.5  # refused before a simulator could start (it takes seconds)

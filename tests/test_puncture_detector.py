@@ -188,4 +188,10 @@ def test_closed_loop_puncture_evaluation_reports_the_design_keys() -> None:
     done = [r for r in summary["per_run"] if not r["skipped"]]
     # every run that was not skipped ends in exactly one of: stopped after the puncture, false, missed, no pop
     for r in done:
-        assert r["detected"] or r["missed"] or not r["punctured"]
+        outcomes = {"stopped after the puncture": r["detected"] and not r["false_puncture"] and r["punctured"],
+                    "false": r["false_puncture"], "missed": r["missed"],
+                    "no pop": not r["punctured"] and not r["detected"]}
+        assert sum(map(bool, outcomes.values())) == 1, (outcomes, r)
+        assert r["missed"] == (r["punctured"] and not r["detected"])
+    assert summary["false_punctures"] == sum(r["false_puncture"] for r in done)
+    assert summary["missed"] == sum(r["missed"] for r in done)

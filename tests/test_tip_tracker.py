@@ -78,13 +78,15 @@ def test_no_needle_is_a_lost_state_not_an_exception(renderer: MicroscopeRenderer
 
 
 @pytest.mark.parametrize("prior", [TipPrior((math.nan, 10.0)), TipPrior((300.0, 200.0), (0.0, 0.0)),
-                                   TipPrior((-500.0, 9000.0))], ids=["nan", "zero-axis", "outside"])
-def test_bad_priors_do_not_raise(renderer: MicroscopeRenderer, prior: TipPrior) -> None:
+                                   TipPrior((300.0, 200.0), (math.nan, 1.0)), TipPrior((-500.0, 9000.0))],
+                         ids=["nan", "zero-axis", "nan-axis", "outside"])
+def test_bad_priors_fall_back_to_finding_the_tip_in_the_whole_frame(renderer: MicroscopeRenderer,
+                                                                    prior: TipPrior) -> None:
     needle = _needle_at(0.0, 0.0, 0.3e-3)
     estimate = TipTracker().update(renderer.render(needle, 0), prior)
-    if estimate.uv_px is not None:  # re-acquired from the whole frame
-        u, v = _true_px(renderer, needle)
-        assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5
+    assert estimate.state == "acquired" and estimate.uv_px is not None
+    u, v = _true_px(renderer, needle)
+    assert math.hypot(estimate.uv_px[0] - u, estimate.uv_px[1] - v) <= 1.5
 
 
 def test_bench_per_frame_cost(renderer: MicroscopeRenderer, benchmark: Any) -> None:

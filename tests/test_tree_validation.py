@@ -6,10 +6,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from pydantic import Field, ValidationError, create_model
 from test_tree_fakes import MoveParams, registry
 
 from rvc_bt.errors import TreeError
 from rvc_bt.tree import check_tree, load_tree
+from rvc_bt.tree.messages import translate
+from rvc_bt.tree.source import Loc, YMap
 
 TREES = Path(__file__).parent / "trees"
 BAD = TREES / "bad"
@@ -132,3 +135,42 @@ def test_default_leaf_names_are_snake_case_and_addressable() -> None:
     tree = load_tree(TREES / "good.yaml", registry=registry())
     assert "robot_ok" in tree.nodes  # RobotOK with no name:
     assert tree.nodes["robot_ok"].name == "robot_ok"
+
+
+NAN_TREE = "version: 1\nroot:\n  sequence: main\n  memory: true\n  children:\n    - skill: Move\n      name: m\n"
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    (".nan", "speed_mm_s: nan is not a number (expected at most 2.0)"),
+    (".inf", "speed_mm_s: inf is above the limit 2.0"),
+    ("-.inf", "speed_mm_s: -inf must be above 0.0"),
+], ids=["nan", "inf", "minus-inf"])
+def test_a_non_finite_parameter_is_named_for_what_it_is(tmp_path: Path, value: str, message: str) -> None:
+    tree = tmp_path / "nan.yaml"
+    tree.write_text(NAN_TREE + f"      params:\n        speed_mm_s: {value}\n")
+    problems = [str(p) for p in check_tree(tree, registry=registry()).problems]
+    assert problems == [f"{tree}:9:21: root.children[0].params.{message}"]
+
+
+def test_a_nan_from_set_is_not_a_number_either(tmp_path: Path) -> None:
+    tree = tmp_path / "nan_set.yaml"
+    tree.write_text(NAN_TREE)
+    problems = [str(p) for p in check_tree(tree, ["m.distance_mm=nan"], registry=registry()).problems]
+    assert len(problems) == 1
+    assert "distance_mm: 'nan' is not a number (expected at most 5.0) (from --set m.distance_mm=nan)" in problems[0]
+
+
+@pytest.mark.parametrize(("bound", "expected"), [
+    ({"ge": 1.0}, "nan is not a number (expected at least 1.0)"),
+    ({"gt": 1.0}, "nan is not a number (expected above 1.0)"),
+    ({"lt": 1.0}, "nan is not a number (expected below 1.0)"),
+    ({"le": 1.0}, "nan is not a number (expected at most 1.0)"),
+], ids=["ge", "gt", "lt", "le"])
+def test_nan_against_each_kind_of_bound(bound: dict[str, float], expected: str) -> None:
+    params = create_model("Params", x=(float, Field(0.5, **bound)))  # type: ignore[call-overload]
+    where = YMap(Loc(Path("t.yaml"), 3, 5))
+    where.set("x", float("nan"), Loc(Path("t.yaml"), 4, 12))
+    with pytest.raises(ValidationError) as info:
+        params(**where)
+    problems = translate(info.value, where, "root.params", params, "parameter")
+    assert [str(p) for p in problems] == [f"t.yaml:4:12: root.params.x: {expected}"]

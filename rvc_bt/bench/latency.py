@@ -19,11 +19,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rvc_bt.errors import UsageError
 from rvc_bt.stats import summarize
 from rvc_bt.transport.codec import PREFIX_BYTES, RobotCommand, RobotState
 
 _PREFIX = struct.Struct("<4sHHI")
 _MAX_PENDING = 64  # frames stamped but not yet parsed (only grows if no tick runs)
+
+# README "Frame→command latency": the targets are on the p99, without and with a CNN inference in the tick.
+P99_TARGET_MS = {"frame_to_command_ms": 5.0, "frame_to_command_cnn_ms": 25.0}
 
 
 class _CountedDetector:
@@ -131,6 +135,8 @@ def bench_latency(seed: int, tree: Path, trials: int = 1) -> dict[str, Any]:
     from rvc_bt.executive.session import TrialOptions, run_trial
     from rvc_bt.tree.load import load_tree
 
+    if trials < 1:
+        raise UsageError(f"bench latency: --trials must be >= 1, got {trials}")
     probe = LatencyProbe()
     loaded = load_tree(tree, [])
     started = time.monotonic()
@@ -147,3 +153,20 @@ def bench_latency(seed: int, tree: Path, trials: int = 1) -> dict[str, Any]:
     out.update({"trials": trials, "seed": seed, "tree": str(tree), "outcomes": outcomes,
                 "wall_s": time.monotonic() - started})
     return out
+
+
+def latency_verdict(summary: dict[str, Any]) -> dict[str, Any]:
+    """Each statistic's p99 against its target (`P99_TARGET_MS`), for a `bench_latency` summary.
+
+    Returns `targets` ({statistic: {p99_ms, target_p99_ms, met}}; met is None when it has no samples, e.g. a
+    tree without the puncture detector has no CNN ticks), `target_met` (every statistic with samples met
+    its target; None when none has samples) and `samples` (the number of latencies measured in all).
+    """
+    targets: dict[str, dict[str, Any]] = {}
+    for key, target_ms in P99_TARGET_MS.items():
+        stat = summary.get(key) or {}
+        p99 = stat.get("p99") if stat.get("n") else None
+        targets[key] = {"p99_ms": p99, "target_p99_ms": target_ms, "met": None if p99 is None else p99 <= target_ms}
+    verdicts = [t["met"] for t in targets.values() if t["met"] is not None]
+    samples = sum(int((summary.get(key) or {}).get("n") or 0) for key in P99_TARGET_MS)
+    return {"targets": targets, "target_met": all(verdicts) if verdicts else None, "samples": samples}

@@ -15,6 +15,7 @@ import numpy as np
 
 from rvc_bt.control.mpc import MotionRequest, MpcSettings, RcmMpc
 from rvc_bt.control.path_constraint import PathConstraint
+from rvc_bt.errors import UsageError
 from rvc_bt.model.description import RobotDescription
 from rvc_bt.model.robot_model import Kinematics, RobotModel
 from rvc_bt.stats import summarize
@@ -45,7 +46,12 @@ def bench_mpc(seed: int = 0, procedures: int = 5, horizon: int = 10) -> dict[str
 
     `solve_us` is ProxSuite's own setup+solve time; `tick_us` is the whole controller tick (kinematics,
     QP assembly and solve) as the executive pays it.
+
+    Raises:
+        UsageError: `procedures` or `horizon` below 1 (no solve to time, or no QP to build).
     """
+    if procedures < 1 or horizon < 1:
+        raise UsageError(f"bench mpc: procedures and horizon must be >= 1, got {procedures} and {horizon}")
     spec = NeedleRobotSpec()
     robot = RobotModel(RobotDescription(build_urdf(spec), tuple(spec.eye.trocar_m),
                                         accel_limits=tuple(acceleration_limits(spec))))

@@ -1,5 +1,5 @@
 """`bench_trials`: N randomized simulated eyes (seeds seed..seed+N-1), spread over a pool of worker processes
-(one per core, each keeping its simulator), summarized with DESIGN.md's `bench trials` keys beside the
+(one per core, each keeping its simulator), summarized with docs/design.md's `bench trials` keys beside the
 paper's numbers. Each trial's summary is what `rvc-bt run --json` writes for that seed.
 """
 
@@ -24,7 +24,7 @@ from rvc_bt.bench.trial_worker import RESULT_PREFIX
 from rvc_bt.errors import DeviceError, UsageError
 from rvc_bt.stats import summarize
 
-# paper (Science Robotics 2025) and DESIGN.md targets, printed beside ours
+# paper (Science Robotics 2025) and docs/design.md targets, printed beside ours
 PAPER = {"success": "24/24", "xy_error_um": "22–24 mean", "contact_overshoot_um": "40 mean",
          "puncture_overshoot_um": "26 mean", "duration_s": "< 35"}
 TARGET = {"success": "≥ 99 %", "xy_error_um": "median ≤ 5, max ≤ 15", "contact_overshoot_um": "median ≤ 15",
@@ -146,7 +146,7 @@ def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir
         timeout_s: wall-clock bound of one trial; a worker past it is stopped and replaced.
 
     Returns:
-        DESIGN.md's `bench trials` keys, plus `per_trial` (each run's summary) and `failures` (seeds).
+        docs/design.md's `bench trials` keys, plus `per_trial` (each run's summary) and `failures` (seeds).
     """
     if trials < 1:
         raise UsageError(f"bench trials: --trials must be >= 1, got {trials}")
@@ -221,7 +221,7 @@ def _stat(stat: dict[str, Any]) -> str:
 
 
 def trials_table(summary: dict[str, Any]) -> str:
-    """The printed table: ours beside the paper's numbers and DESIGN.md's targets."""
+    """The printed table: ours beside the paper's numbers and docs/design.md's targets."""
     rows = [("", "ours", "paper", "target"),
             ("success", f"{summary['successes']}/{summary['trials']} ({summary['success_rate']:.0%})",
              PAPER["success"], TARGET["success"])]
@@ -238,7 +238,7 @@ def trials_table(summary: dict[str, Any]) -> str:
 
 
 def trials_ok(summary: dict[str, Any]) -> bool:
-    """Whether the bench met DESIGN.md's targets (the exit code of `rvc-bt bench trials`)."""
+    """Whether the bench met docs/design.md's targets (the exit code of `rvc-bt bench trials`)."""
     xy, contact, puncture, dur = (summary[k] for k in ("xy_error_um", "contact_overshoot_um",
                                                        "puncture_overshoot_um", "duration_s"))
     return bool(summary["success_rate"] >= 0.99 and xy["median"] is not None and xy["median"] <= 5

@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
+
+from rvc_bt.commands._arg_checks import int_at_least, positive_finite, writable_file, writable_folder
+from rvc_bt.commands.sim import parse_motion
 
 NAME = "bench"
 DEFAULT_TRIALS = 200
@@ -44,7 +48,41 @@ def _print_stat(name: str, stat: dict[str, Any], unit: str) -> None:
           f"p99 {stat['p99']:9.1f}  max {stat['max']:9.1f} {unit}")
 
 
+def _check_flags(args: argparse.Namespace) -> None:
+    """Refuse bad values before any bench starts (UsageError, exit 2), so none is lost to a late traceback.
+
+    Every numeric flag is checked whichever bench runs (their defaults all pass); the output folder only
+    for `trials`, the one bench that writes there.
+    """
+    int_at_least("--seed", args.seed, 0)  # numpy's generators and the simulator's eyes take seeds >= 0
+    int_at_least("--procedures", args.procedures, 1)
+    int_at_least("--horizon", args.horizon, 1)
+    positive_finite("--duration", args.duration)
+    int_at_least("--repeat", args.repeat, 1)
+    if args.trials is not None:
+        int_at_least("--trials", args.trials, 1)
+    if args.workers is not None:  # 0 would silently mean "one per core"
+        int_at_least("--workers", args.workers, 1)
+    if args.motion is not None:  # the simulator child's refusal would only read "did not become ready"
+        parse_motion(args.motion)
+    if args.which == "trials":
+        writable_folder("--out", args.out)
+    if args.json:
+        writable_file("--json", args.json)
+
+
+def _print_latency_verdict(verdict: dict[str, Any]) -> None:
+    parts = []
+    for key, label in (("frame_to_command_ms", "p99"), ("frame_to_command_cnn_ms", "with CNN p99")):
+        t = verdict["targets"][key]
+        measured = "no samples" if t["p99_ms"] is None else f"{t['p99_ms']:.1f} ms"
+        met = "" if t["met"] is None else (": met" if t["met"] else ": NOT met")
+        parts.append(f"{label} {measured} (target <= {t['target_p99_ms']:.0f} ms){met}")
+    print("  verdict            " + "; ".join(parts))
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_flags(args)
     summary: dict[str, Any]
     if args.which == "mpc":
         from rvc_bt.bench.mpc_bench import bench_mpc
@@ -97,12 +135,20 @@ def run(args: argparse.Namespace) -> int:
               f"{summary['rss_growth_bound_mb']} MiB), {summary['wall_per_trial_s']} s per trial")
         ok = bool(summary["within_bound"])
     else:
-        from rvc_bt.bench.latency import bench_latency
+        from rvc_bt.bench import latency
 
-        summary = bench_latency(args.seed, args.tree, DEFAULT_LATENCY_EYES if args.trials is None else args.trials)
+        summary = latency.bench_latency(args.seed, args.tree,
+                                        DEFAULT_LATENCY_EYES if args.trials is None else args.trials)
         _print_stat("frame_to_command_ms", summary["frame_to_command_ms"], "ms")
         _print_stat("with CNN", summary["frame_to_command_cnn_ms"], "ms")
-        ok = True
+        targets = latency.latency_verdict(summary)
+        summary.update(targets)
+        _print_latency_verdict(targets)
+        # A measurement, like `bench sim`: a shared, noisy host swings the p99, so a missed target is printed
+        # and in the JSON but exits 0; only a bench that measured nothing at all failed.
+        ok = targets["samples"] > 0
+        if not ok:
+            print("bench latency: no frame→command latency was measured (no frame reached a tick)", file=sys.stderr)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + "\n")

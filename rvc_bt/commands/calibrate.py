@@ -2,9 +2,11 @@
 
 Starts the simulator (a child process, lockstep) unless `--connect EP` names a running lockstep device,
 learns the robot description and camera info from their queryables, runs `CalibrationRoutine` (MPC on the
-plane Z = working height, tip tracked in each frame) and writes the calibration JSON to `--out`. Exit 0
-when the residual is within `--max-residual-px` (0.5 px), 1 when it is not or the routine failed. With
-`--check F` it only loads F against the camera's info (exit 2 with the reason if F is stale or mismatched).
+plane Z = working height, tip tracked in each frame) and writes the calibration JSON to `--out`. It talks
+to the device as the executive does (`DeviceLink`: robot state, frames, commands; never the simulator's
+truth), so a real robot bridge and camera calibrate the same way. Exit 0 when the residual is within
+`--max-residual-px` (0.5 px), 1 when it is not or the routine failed. With `--check F` it only loads F
+against the camera's info (exit 2 with the reason if F is stale or mismatched).
 """
 
 from __future__ import annotations
@@ -14,22 +16,31 @@ import json
 import math
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
-from rvc_bt.bench.sim_bench import SimClient, free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.control.mpc import MpcSettings, RcmMpc
+from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.errors import DeviceError, UsageError
-from rvc_bt.model.description import RobotDescription
+from rvc_bt.executive.device_link import DeviceLink
+from rvc_bt.executive.robot_link import RobotLink
 from rvc_bt.model.robot_model import RobotModel
 from rvc_bt.perception.calibration import CameraRobotCalibration
 from rvc_bt.perception.calibration_routine import CalibrationRoutine, CalibrationSettings
-from rvc_bt.transport.bus import query
+from rvc_bt.skills.calibrate import CalibrateParams
 from rvc_bt.transport.codec import CameraInfo
+from rvc_bt.transport.frame_timing import frame_due
+from rvc_bt.transport.session import TransportConfig
 
 NAME = "calibrate"
 HELP = "calibrate the camera-robot map (grid at working height, tip tracking, affine fit) and save it"
 MAX_STEPS = 20000
+STATE_TIMEOUT_S = 10.0
+# The command-line flags and the Calibrate skill's parameters they set (one set of bounds for both).
+_FLAG_OF_PARAM = {"working_height_mm": "--working-height-mm", "half_extent_mm": "--extent-mm", "grid": "--grid",
+                  "max_residual_px": "--max-residual-px"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,58 +50,97 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="eye seed of the embedded simulator")
     parser.add_argument("--connect", action="append", default=[], metavar="EP",
                         help="a running lockstep device (Zenoh endpoint) instead of the embedded simulator")
-    parser.add_argument("--working-height-mm", type=float, default=0.3, help="tip height of the grid (mm)")
-    parser.add_argument("--extent-mm", type=float, default=0.8, help="grid half extent (mm)")
-    parser.add_argument("--grid", type=int, default=3, help="grid points per side")
-    parser.add_argument("--max-residual-px", type=float, default=0.5, help="residual above this fails (exit 1)")
+    parser.add_argument("--working-height-mm", type=float, default=0.3,
+                        help="tip height of the grid (mm, 0.15..3)")
+    parser.add_argument("--extent-mm", type=float, default=0.8, help="grid half extent (mm, above 0.05, at most 2)")
+    parser.add_argument("--grid", type=int, default=3, help="grid points per side (2..7)")
+    parser.add_argument("--max-residual-px", type=float, default=0.5,
+                        help="residual above this fails (exit 1; above 0, at most 10)")
     parser.add_argument("--json", type=Path, help="write a summary as JSON to this file")
 
 
-def calibrate_over(client: SimClient, robot: RobotModel, camera: CameraInfo,
+def calibration_params(args: argparse.Namespace) -> CalibrateParams:
+    """The flags as the Calibrate skill's parameters, with its bounds; UsageError naming the flag otherwise."""
+    values = {"working_height_mm": args.working_height_mm, "half_extent_mm": args.extent_mm, "grid": args.grid,
+              "max_residual_px": args.max_residual_px}
+    try:
+        return CalibrateParams(**values)
+    except ValidationError as exc:
+        problems = []
+        for err in exc.errors():
+            name = str(err["loc"][0]) if err["loc"] else ""
+            problems.append(f"{_FLAG_OF_PARAM.get(name, name)} {values.get(name)!r}: {_bound_text(err)}")
+        raise UsageError("; ".join(problems)) from None
+
+
+_BOUND_WORDS = {"greater_than_equal": ("ge", "at least"), "less_than_equal": ("le", "at most"),
+                "greater_than": ("gt", "above"), "less_than": ("lt", "below")}
+
+
+def _bound_text(err: Any) -> str:
+    """`must be at least 0.15` for a bound pydantic refused; NaN is `not a number`; else pydantic's words."""
+    value = err.get("input")
+    if isinstance(value, float) and math.isnan(value):
+        return "not a number"
+    kind = _BOUND_WORDS.get(err["type"])
+    if kind is not None:
+        return f"must be {kind[1]} {(err.get('ctx') or {}).get(kind[0])}"
+    return str(err.get("msg", err["type"]))
+
+
+def calibrate_over(link: DeviceLink, robot: RobotModel, camera: CameraInfo,
                    settings: CalibrationSettings) -> CalibrationRoutine:
-    """Run the routine on a lockstep client until it finishes (blocks); returns the finished routine."""
+    """Run the routine against a lockstep device until it finishes (blocks); returns the finished routine.
+
+    Each tick takes the device's next state and, when one is due at its stamp (the camera's frame rate),
+    that step's frame; the command goes out with the state's seq, resent while the device does not advance.
+    """
     routine = CalibrationRoutine(RcmMpc(robot, MpcSettings()), camera.width, camera.height, camera.px_per_mm,
                                  settings)
+    commands = RobotLink(link.commands, robot.nq, sender="rvc-bt calibrate")
+    state = link.wait_state(-1, STATE_TIMEOUT_S)
     seen = -1
     for _ in range(MAX_STEPS):
-        state = client.states.latest() or client.wait_ready()
-        frame = client.frame_for(state)  # the step's own frame: it follows its state on the wire
         image = None
+        frame = (link.wait_frame(state.stamp_s, STATE_TIMEOUT_S) if frame_due(state.stamp_s, camera.frame_rate_hz)
+                 else link.frames.latest())
         if frame is not None and frame.seq != seen:
             seen, image = frame.seq, frame.image
         dq = routine.tick(np.asarray(state.q), np.asarray(state.dq), image)
+        commands.begin_tick(state)
         if routine.finished:
-            client.step([0.0] * robot.nq)
+            commands.stop("calibration finished")
+            commands.flush()
             return routine
-        client.step([float(v) for v in dq])
+        commands.command(np.asarray(dq, dtype=float), reason="calibration")
+        commands.flush()
+        state = link.wait_state(state.seq, STATE_TIMEOUT_S, resend=commands.resend)
     raise DeviceError(f"calibration did not finish within {MAX_STEPS} control steps")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.grid < 2 or not (args.extent_mm > 0 and math.isfinite(args.working_height_mm)):
-        raise UsageError(f"--grid {args.grid} / --extent-mm {args.extent_mm}: expected grid >= 2 and extent > 0")
+    params = calibration_params(args)
     proc: subprocess.Popen[str] | None = None
     endpoints = list(args.connect)
     if not endpoints:
         endpoints = [free_loopback_endpoint()]
         proc = start_simulator(["--seed", str(args.seed), "--listen", endpoints[0]])
-    client: SimClient | None = None
+    link: DeviceLink | None = None
     try:
-        client = SimClient(endpoints, digest_frames=False)
-        client.wait_ready()
-        camera = query(client.session, client.keys.camera_info, CameraInfo, 10.0)
+        link = DeviceLink(TransportConfig(connect=tuple(endpoints)))
+        info = link.fetch_info(STATE_TIMEOUT_S)
+        camera = info.camera
         if args.check is not None:
             cal = CameraRobotCalibration.load(args.check, camera.width, camera.height, camera.px_per_mm)
             print(f"{args.check}: fits the {camera.width}x{camera.height} camera at {camera.px_per_mm} px/mm "
                   f"(residual {cal.residual_px:.3f} px when made)")
             return 0
-        description = query(client.session, client.keys.robot_description, RobotDescription, 10.0)
-        settings = CalibrationSettings(working_height_m=args.working_height_mm * 1e-3,
-                                       half_extent_m=args.extent_mm * 1e-3, grid=args.grid)
-        routine = calibrate_over(client, RobotModel(description), camera, settings)
+        settings = CalibrationSettings(working_height_m=params.working_height_mm * 1e-3,
+                                       half_extent_m=params.half_extent_mm * 1e-3, grid=params.grid)
+        routine = calibrate_over(link, RobotModel(info.description), camera, settings)
     finally:
-        if client is not None:
-            client.close()
+        if link is not None:
+            link.close()
         if proc is not None:
             stop_simulator(proc)
     summary = {"ok": not routine.failed, "message": routine.progress.message,
@@ -105,4 +155,4 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + "\n")
-    return 0 if routine.result is not None and routine.result.residual_px <= args.max_residual_px else 1
+    return 0 if routine.result is not None and routine.result.residual_px <= params.max_residual_px else 1

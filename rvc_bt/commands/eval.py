@@ -1,7 +1,7 @@
 """`rvc-bt eval tip|contact|puncture --runs N --seed S [--json F]`: perception against simulator truth.
 
 Each evaluation starts its own simulator (a child process over Zenoh, lockstep) unless `--connect EP`
-points at a running one, and reports the statistics of DESIGN.md's JSON table. Exit 0 when the targets
+points at a running one, and reports the statistics of docs/design.md's JSON table. Exit 0 when the targets
 of issue 4 hold (tip: median ≤ 0.5 px, p95 ≤ 1.5 px; contact: median ≤ 15 µm, max ≤ 30 µm, no false
 contact, none missed), 1 when they do not.
 """
@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from rvc_bt.commands._arg_checks import int_at_least, writable_file
 from rvc_bt.errors import NotAvailableError, UsageError
 
 NAME = "eval"
@@ -45,6 +46,9 @@ def _stat_line(name: str, stat: dict[str, Any], unit: str) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.runs < 1:
         raise UsageError(f"--runs {args.runs}: expected at least 1")
+    int_at_least("--seed", args.seed, 0)  # the simulator's eye generator takes non-negative seeds only
+    if args.json:  # checked now: a path that fails after the evaluation would lose its summary
+        writable_file("--json", args.json)
     connect = tuple(args.connect)
     summary: dict[str, Any]
     if args.which == "tip":
@@ -92,7 +96,7 @@ def _evaluate_puncture(args: argparse.Namespace, connect: tuple[str, ...]) -> di
     except (ImportError, AttributeError) as exc:
         raise NotAvailableError(f"`eval puncture` needs the puncture detector (issue 5), not in this build: {exc}"
                                 ) from None
-    result: dict[str, Any] = evaluate(args.runs, args.seed)
+    result: dict[str, Any] = evaluate(args.runs, args.seed, connect=connect)
     return result
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rvc_bt.commands._arg_checks import writable_folder
 from rvc_bt.errors import UsageError
 
 NAME = "report"
@@ -28,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     missing = [str(p) for p in args.recordings if not p.is_file()]
     if missing:
         raise UsageError(f"report: no such recording(s): {', '.join(missing)}")
+    writable_folder("--out", args.out)  # before reading: an existing file there would fail after the work
     summary = build_report(list(args.recordings), args.out)
     for row in summary["trials"]:
         print(f"{row['name']}: XY error {row['xy_error_um']}, contact overshoot {row['contact_overshoot_um']}, "

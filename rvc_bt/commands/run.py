@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rvc_bt.commands._arg_checks import int_at_least, positive_finite, writable_file
+from rvc_bt.commands.sim import parse_motion
 from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.errors import UsageError
 from rvc_bt.evaluation.trial_summary import trial_summary
@@ -44,6 +46,29 @@ def _fmt(value: Any, unit: str) -> str:
     return "—" if value is None else f"{value:.1f} {unit}"
 
 
+def _check_flags(args: argparse.Namespace) -> None:
+    """Refuse bad flag values before the simulator starts (UsageError, exit 2).
+
+    The embedded simulator's stderr is not shown, so a --motion it would refuse surfaces only as "did not
+    become ready"; a NaN --max-duration never times out (every comparison with NaN is false).
+    """
+    int_at_least("--seed", args.seed, 0)  # the simulator's eye generator takes non-negative seeds only
+    positive_finite("--max-duration", args.max_duration)
+    if args.motion is not None:
+        parse_motion(args.motion)
+
+
+def _recording_path(args: argparse.Namespace, tree_name: str) -> Path | None:
+    """Where the trial will be recorded (None: --no-record), checked writable before anything starts."""
+    if args.no_record:
+        return None
+    if args.record is not None:
+        return writable_file("--record", args.record)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    default = Path("recordings") / f"{tree_name}_seed{args.seed}_{stamp}.mcap"
+    return writable_file("the default recording (choose a file with --record F, or --no-record)", default)
+
+
 def run(args: argparse.Namespace) -> int:
     from rvc_bt.executive.session import TrialOptions, parse_goal, run_trial
 
@@ -52,7 +77,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.tree.is_file():
         raise UsageError(f"{args.tree}: no such tree file")
+    _check_flags(args)
     tree = load_tree(args.tree, args.overrides)  # TreeError (exit 2) before anything moves
+    recording = _recording_path(args, tree.name)
+    if args.json:  # checked now: a path that fails after the trial would lose its summary
+        writable_file("--json", args.json)
     goal = parse_goal(args.goal)
     networked = bool(args.connect or args.zenoh_config)
     transport = TransportConfig.from_args(args) if networked else None
@@ -61,13 +90,10 @@ def run(args: argparse.Namespace) -> int:
                            require_vein=not args.allow_off_vein,
                            calibration_file=args.calibration, weights_file=args.weights,
                            max_duration_s=args.max_duration, motion=args.motion)
-    recording: Path | None = None
     attachment = None
-    if not args.no_record:
+    if recording is not None:
         from rvc_bt.recording.attach import RecordingAttachment
 
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        recording = args.record or Path("recordings") / f"{tree.name}_seed{args.seed}_{stamp}.mcap"
         recording.parent.mkdir(parents=True, exist_ok=True)
         attachment = RecordingAttachment(recording, {"seed": args.seed, "tree": str(args.tree)})
         options.attach = attachment

@@ -10,6 +10,7 @@ import argparse
 import sys
 import threading
 import time
+from typing import Any
 
 from rvc_bt.executive.snapshot_view import render_snapshot
 from rvc_bt.transport.bus import TypedSubscriber
@@ -26,6 +27,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--once", action="store_true", help="print the first snapshot and exit")
     parser.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds (0: never)")
     parser.add_argument("--plain", action="store_true", help="no colours, no screen clearing (for logs)")
+
+
+def _render(snapshot: Any, colour: bool) -> str:
+    """The snapshot as text; a snapshot that still defeats the renderer becomes one line, not a crash."""
+    try:
+        return render_snapshot(snapshot, colour=colour)
+    except Exception as exc:  # a viewer of network data keeps watching; the next snapshot may be fine
+        return f"(malformed snapshot: cannot render it: {type(exc).__name__}: {exc})"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             if not arrived.wait(0.2):
                 continue
             arrived.clear()
-            text = render_snapshot(latest[0].data, colour=interactive)
+            text = _render(latest[0].data, colour=interactive)
             if interactive:
                 sys.stdout.write("\x1b[2J\x1b[H")
             sys.stdout.write(text + "\n")

@@ -1,5 +1,5 @@
 """Ground-truth evaluation of one run (simulator only): listens on the truth key while the executive runs,
-then computes DESIGN.md's `run` metrics. The executive never reads this; only the summary does.
+then computes docs/design.md's `run` metrics. The executive never reads this; only the summary does.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""One trial's summary with DESIGN.md's `run` keys: what `rvc-bt run --json` writes and each bench trial keeps.
+"""One trial's summary with docs/design.md's `run` keys: what `rvc-bt run --json` writes and each bench trial keeps.
 
 The verdict combines the tree's own result with the simulator's truth where it is known (double puncture,
 tissue damage, a false puncture detection or no puncture at all make a failed procedure).
@@ -12,7 +12,7 @@ from typing import Any
 
 def trial_summary(seed: int, tree_path: Path | str, tree: Any, result: Any,
                   recording: Path | None) -> dict[str, Any]:
-    """DESIGN.md's `run` keys (plus status, reason, goal and wall time) of a finished `run_trial`."""
+    """docs/design.md's `run` keys (plus status, reason, goal and wall time) of a finished `run_trial`."""
     m = result.metrics
     procedure_ok = procedure_succeeded(result.outcome.success, m, tree_inserts(tree))
     return {

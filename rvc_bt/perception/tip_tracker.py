@@ -328,9 +328,10 @@ class TipTracker:
             return None
         ys, xs = np.nonzero(labels == best)
         pts = np.column_stack([xs, ys]).astype(np.float64) * 4.0 + 1.5
-        if prior is not None:
-            axis = np.asarray(prior.axis_uv, np.float64)
-        else:
+        prior_axis = None if prior is None else np.asarray(prior.axis_uv, np.float64)
+        if prior_axis is not None and np.all(np.isfinite(prior_axis)) and float(np.hypot(*prior_axis)) > 1e-9:
+            axis = prior_axis
+        else:  # no prior, or a degenerate axis (zero or not finite): the blob's own direction
             centred = pts - pts.mean(axis=0)
             axis = np.linalg.svd(centred, full_matrices=False)[2][0]
             if axis[0] < 0:  # the needle enters from the image's left (-X): its tip points right

@@ -3,7 +3,8 @@
 `PunctureDetector.update(image, tip_px)` crops around the TRACKED tip, runs the backbone once on the new
 crop (features of earlier frames are cached), the GRU over the newest 7 Hz-stride window, and applies the
 `ConfirmationRule`: puncture is declared once p ≥ threshold on `confirm_frames` consecutive frames.
-`load_weights` refuses a missing, unreadable or foreign file with a `PunctureWeightsError` naming it.
+`load_weights` refuses a missing, unreadable or foreign file, or one whose config, state dict or summary is
+malformed, with a `PunctureWeightsError` naming the file (and the field, expected against actual).
 The decoder is not part of the weights: inference never runs it.
 """
 
@@ -19,7 +20,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from rvc_bt.errors import UsageError, WeightsError
+from rvc_bt.errors import UsageError, WeightsError, short_repr
 from rvc_bt.puncture.model import ModelConfig, PunctureNet
 from rvc_bt.puncture.windows import WindowBuffer, WindowSpec, crop_gray
 
@@ -66,9 +67,10 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
     if blob.get("version") != WEIGHTS_VERSION:
         raise PunctureWeightsError(f"puncture weights {path}: expected version {WEIGHTS_VERSION}, "
                                    f"got {blob.get('version')!r}")
+    config, state, summary = _checked_fields(blob, path)
     try:
-        model = PunctureNet(ModelConfig.from_dict(blob["config"]))
-        missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+        model = PunctureNet(config)
+        missing, unexpected = model.load_state_dict(state, strict=False)
     except (KeyError, TypeError, RuntimeError, UsageError) as exc:
         raise PunctureWeightsError(f"puncture weights {path}: tensors do not fit the network: {exc}") from exc
     missing = [k for k in missing if not k.startswith("decoder.")]
@@ -76,7 +78,33 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
         raise PunctureWeightsError(f"puncture weights {path}: missing tensors {missing[:5]}, "
                                    f"unexpected {list(unexpected)[:5]}")
     model.eval()
-    return model, dict(blob.get("summary", {}))
+    return model, summary
+
+
+def _checked_fields(blob: dict[str, Any], path: Path) -> tuple[ModelConfig, dict[str, Any], dict[str, Any]]:
+    """The config, state dict and summary of a loaded weights file, each checked before anything uses it
+    (a bad window length would otherwise surface later, from the detector, without the file's name).
+
+    Raises:
+        PunctureWeightsError: naming `path`, the field, what was expected and what the file holds.
+    """
+    if "config" not in blob:
+        raise PunctureWeightsError(f"puncture weights {path}: field 'config' is missing "
+                                   "(expected the network's shape: crop_px, widths, ...)")
+    try:
+        config = ModelConfig.from_dict(blob["config"])
+    except UsageError as exc:
+        raise PunctureWeightsError(f"puncture weights {path}: field {exc}") from exc
+    state = blob.get("state_dict")
+    if not isinstance(state, dict):
+        raise PunctureWeightsError(f"puncture weights {path}: field 'state_dict': expected a mapping of "
+                                   f"tensor names to tensors, got {type(state).__name__}")
+    summary = blob.get("summary", {})
+    if not isinstance(summary, dict):
+        raise PunctureWeightsError(f"puncture weights {path}: field 'summary': expected a mapping (the "
+                                   f"training record), got {type(summary).__name__} {short_repr(summary)}")
+    return config, state, dict(summary)
+
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from rvc_bt.errors import UsageError
+from rvc_bt.errors import UsageError, short_repr
 from rvc_bt.puncture.resnet import ResNet18
 
 
@@ -36,11 +36,47 @@ class ModelConfig:
         return asdict(self)
 
     @staticmethod
-    def from_dict(data: dict[str, Any]) -> ModelConfig:
-        """Inverse of `as_dict`."""
-        data = dict(data)
-        data["widths"] = tuple(data["widths"])
-        return ModelConfig(**data)
+    def from_dict(data: Any) -> ModelConfig:
+        """Inverse of `as_dict`, checking every field (the dict comes from a file).
+
+        Raises:
+            UsageError: `data` is not a mapping, lacks or adds a field, or a field has the wrong type or
+                range; the message reads `config.FIELD: expected ..., got ...`.
+        """
+        if not isinstance(data, dict):
+            raise UsageError(f"config: expected a mapping of {', '.join(_FIELDS)}, got {short_repr(data)}")
+        unknown = sorted(str(k) for k in data if k not in _FIELDS)
+        if unknown:
+            raise UsageError(f"config: unknown field(s) {', '.join(map(repr, unknown))} "
+                             f"(expected {', '.join(_FIELDS)})")
+        for name in _FIELDS:
+            if name not in data:
+                raise UsageError(f"config.{name}: missing (expected {_EXPECTED[name]})")
+        for name in ("crop_px", "hidden", "window_length", "window_stride"):
+            if not _positive_int(data[name]):
+                raise UsageError(f"config.{name}: expected {_EXPECTED[name]}, got {short_repr(data[name])}")
+        if data["crop_px"] % 32:
+            raise UsageError(f"config.crop_px: expected {_EXPECTED['crop_px']}, got {data['crop_px']}")
+        widths = data["widths"]
+        if not (isinstance(widths, list | tuple) and len(widths) == 4 and all(map(_positive_int, widths))):
+            raise UsageError(f"config.widths: expected {_EXPECTED['widths']}, got {short_repr(widths)}")
+        return ModelConfig(crop_px=data["crop_px"], widths=tuple(widths), hidden=data["hidden"],
+                           window_length=data["window_length"], window_stride=data["window_stride"])
+
+
+_FIELDS = tuple(ModelConfig.__dataclass_fields__)
+_EXPECTED = {
+    "crop_px": "a positive integer multiple of 32 (pixels)",
+    "widths": "4 positive integers (channels per ResNet stage)",
+    "hidden": "a positive integer (GRU units)",
+    "window_length": "a positive integer (frames per window)",
+    "window_stride": "a positive integer (camera frames between window frames)",
+}
+
+
+def _positive_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
 
 
 def normalize_crops(crops: torch.Tensor) -> torch.Tensor:

@@ -52,6 +52,16 @@ def _ns(stamp_s: float) -> int:
     return max(0, round(stamp_s * 1e9))
 
 
+def _open_for_writing(path: Path) -> BinaryIO:
+    """Create `path`'s folders and open it for writing; a path that cannot be written is a UsageError naming
+    it (the commands check it before a trial starts; this covers callers that do not)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return open(path, "wb")  # closed in TrialRecorder.close()
+    except OSError as exc:
+        raise UsageError(f"recorder: cannot write {path}: {exc.strerror or exc}") from None
+
+
 class TrialRecorder:
     """Record one trial to an MCAP file; use as `on_tick` of the Executive, then `close()` (idempotent).
 
@@ -73,7 +83,6 @@ class TrialRecorder:
         if not 1 <= jpeg_quality <= 100:
             raise UsageError(f"recorder: jpeg_quality must be in 1..100, got {jpeg_quality}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.meta = {"version": RECORDING_VERSION, **meta}
         self.tip_position = tip_position
         self.flush_period_s = flush_period_s
@@ -81,7 +90,7 @@ class TrialRecorder:
         self.written = 0
         self.errors = 0
         self.last_error = ""
-        self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._file: BinaryIO = _open_for_writing(self.path)
         self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="rvc-bt")
         self._channels: dict[str, int] = {}

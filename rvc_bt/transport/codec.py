@@ -20,7 +20,7 @@ from typing import Any, TypeVar, cast
 import cv2
 import numpy as np
 
-from rvc_bt.errors import WireError
+from rvc_bt.errors import WireError, short_repr
 from rvc_bt.model.description import RobotDescription, ToolFrames
 
 WIRE_VERSION: int = 1
@@ -143,12 +143,8 @@ class _FieldError(Exception):
     """Internal: one field failed; turned into a WireError naming the message kind."""
 
     def __init__(self, name: str, expected: str, actual: object) -> None:
-        super().__init__(f"field {name!r}: expected {expected}, got {_short(actual)}")
+        super().__init__(f"field {name!r}: expected {expected}, got {short_repr(actual, 80)}")
 
-
-def _short(value: object, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _get(src: Mapping[str, Any], name: str) -> Any:

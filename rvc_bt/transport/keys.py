@@ -1,4 +1,4 @@
-"""Every Zenoh key expression of rvc-bt under one namespace (DESIGN.md's key table, docs/wire.md).
+"""Every Zenoh key expression of rvc-bt under one namespace (docs/design.md's key table, docs/wire.md).
 
 Build keys only through `Keys`, so a changed namespace (`--ns`) reaches every publisher and subscriber.
 """

@@ -6,10 +6,12 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
+from rvc_bt.errors import short_repr
 from rvc_bt.tree.registry import closest, did_you_mean
 from rvc_bt.tree.source import Problem, YMap
 
@@ -22,9 +24,20 @@ def join_path(base: str, parts: tuple[Any, ...]) -> str:
     return out
 
 
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+
+#: pydantic's bound checks → (the bound's ctx key, how a NaN message states the expectation).
+_BOUNDS = {"less_than_equal": ("le", "at most"), "greater_than_equal": ("ge", "at least"),
+           "less_than": ("lt", "below"), "greater_than": ("gt", "above")}
+
+
+def _is_nan(value: Any) -> bool:
+    """Whether `value` (as written, or as pydantic would read it) is NaN, which fails every bound check."""
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        return False
+    try:
+        return math.isnan(float(value))
+    except ValueError:
+        return False
 
 
 def _message(err: Any, model: type[BaseModel], what: str) -> str:
@@ -40,22 +53,26 @@ def _message(err: Any, model: type[BaseModel], what: str) -> str:
         known = list(model.model_fields)
         listing = f" (known: {', '.join(known)})" if known else f" (this node takes no {what}s)"
         return f"unknown {what} {field!r}{did_you_mean(field, known)}{listing}"
+    if kind in _BOUNDS and _is_nan(value):
+        # NaN compares false with everything, so "nan is above the limit" would be wrong and misleading.
+        key, expectation = _BOUNDS[kind]
+        return f"{short_repr(value)} is not a number (expected {expectation} {ctx.get(key)})"
     if kind == "less_than_equal":
-        return f"{_short(value)} is above the limit {ctx.get('le')}"
+        return f"{short_repr(value)} is above the limit {ctx.get('le')}"
     if kind == "greater_than_equal":
-        return f"{_short(value)} is below the limit {ctx.get('ge')}"
+        return f"{short_repr(value)} is below the limit {ctx.get('ge')}"
     if kind == "less_than":
-        return f"{_short(value)} must be below {ctx.get('lt')}"
+        return f"{short_repr(value)} must be below {ctx.get('lt')}"
     if kind == "greater_than":
-        return f"{_short(value)} must be above {ctx.get('gt')}"
+        return f"{short_repr(value)} must be above {ctx.get('gt')}"
     if kind == "literal_error":
         expected = str(ctx.get("expected", ""))
         options = [part.strip().strip("'") for part in expected.replace(" or ", ",").split(",") if part.strip()]
         near = closest(value, options, n=1) if isinstance(value, str) else []
         hint = f"; did you mean {near[0]!r}?" if near else ""
-        return f"{_short(value)} is not one of {expected}{hint}"
+        return f"{short_repr(value)} is not one of {expected}{hint}"
     msg = str(err.get("msg", kind))
-    return f"{_short(value)}: {msg[:1].lower()}{msg[1:]}"
+    return f"{short_repr(value)}: {msg[:1].lower()}{msg[1:]}"
 
 
 def translate(exc: ValidationError, where: YMap, path: str, model: type[BaseModel], what: str) -> list[Problem]:

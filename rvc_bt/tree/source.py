@@ -3,7 +3,9 @@
 `load_source(path)` parses a tree file into plain dict/list/scalar values (so pydantic and the rest of the
 loader see ordinary data), except that every mapping is a `YMap` and every list a `YList` carrying the
 `Loc` (file, 1-based line, 1-based column) of itself, of each key and of each value. Errors found later
-point at these locations. Syntax errors and duplicate keys become `Problem`s with their own line.
+point at these locations. Syntax errors and duplicate keys become `Problem`s with their own line, and so
+do an alias that contains itself (a cycle) and nesting deeper than `MAX_DEPTH` — both are refused before
+the recursive YAML composer sees them, so a hostile file gives a message, never a RecursionError.
 """
 
 from __future__ import annotations
@@ -13,6 +15,13 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+#: The deepest nesting of mappings and lists a tree file may have (a real tree needs a few dozen levels at
+#: most); deeper files are refused before recursion in the YAML composer or in our own walks can overflow.
+MAX_DEPTH = 100
+#: The most mappings, lists and scalars a tree file may expand to. Aliases copy what they name, so a few
+#: lines of nested aliases ("billion laughs") can stand for billions of nodes; a real tree has hundreds.
+MAX_NODES = 100_000
 
 
 @dataclass(frozen=True)
@@ -94,6 +103,47 @@ def loc_of(value: Any, fallback: Loc) -> Loc:
     return value.loc if isinstance(value, YMap | YList) else fallback
 
 
+def _mark_loc(path: Path, mark: Any) -> Loc:
+    """A PyYAML mark (0-based; None when the parser has none) as a 1-based Loc in `path`."""
+    return Loc(path, mark.line + 1, mark.column + 1) if mark is not None else Loc(path, 1, 1)
+
+
+class _Refused(Exception):
+    """Internal: the file's shape is refused as a whole (alias cycle, too deep); carries the Problem."""
+
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(str(problem))
+        self.problem = problem
+
+
+def _check_shape(text: str, path: Path) -> None:
+    """Walk the YAML events (no recursion) and refuse an alias inside its own anchor or nesting > MAX_DEPTH.
+
+    Raises:
+        _Refused: at the alias, or at the collection that opens level MAX_DEPTH + 1.
+        yaml.YAMLError: a syntax error (reported by the caller like any other).
+    """
+    loader = yaml.SafeLoader(text)
+    try:
+        open_anchors: list[str | None] = []  # one per open collection, outermost first
+        while loader.check_event():
+            event = loader.get_event()
+            if isinstance(event, yaml.CollectionStartEvent):
+                open_anchors.append(event.anchor)
+                if len(open_anchors) > MAX_DEPTH:
+                    raise _Refused(Problem(_mark_loc(path, event.start_mark), "",
+                                           f"nested deeper than {MAX_DEPTH} levels of mappings and lists; "
+                                           "a tree file needs far fewer"))
+            elif isinstance(event, yaml.CollectionEndEvent):
+                open_anchors.pop()
+            elif isinstance(event, yaml.AliasEvent) and event.anchor in open_anchors:
+                raise _Refused(Problem(_mark_loc(path, event.start_mark), "",
+                                       f"alias *{event.anchor} refers to &{event.anchor}, which contains it "
+                                       "(a cycle); an alias may only repeat a finished mapping or list"))
+    finally:
+        loader.dispose()
+
+
 class _Converter:
     """Turns a composed YAML node graph into YMap/YList/scalars, collecting duplicate-key problems."""
 
@@ -101,11 +151,32 @@ class _Converter:
         self.path = path
         self.loader = loader
         self.problems: list[Problem] = []
+        self._depth = 0
+        self._nodes = 0
 
     def loc(self, node: yaml.Node) -> Loc:
-        return Loc(self.path, node.start_mark.line + 1, node.start_mark.column + 1)
+        return _mark_loc(self.path, node.start_mark)
 
     def convert(self, node: yaml.Node) -> Any:
+        self._nodes += 1
+        if self._nodes > MAX_NODES:
+            raise _Refused(Problem(self.loc(node), "",
+                                   f"expands to more than {MAX_NODES} mappings, lists and values once aliases "
+                                   "are expanded (aliases that nest aliases multiply); a tree file needs far fewer"))
+        if isinstance(node, yaml.CollectionNode):
+            # Aliases of finished collections can still stack beyond what the text nests: count depth here too.
+            self._depth += 1
+            try:
+                if self._depth > MAX_DEPTH:
+                    raise _Refused(Problem(self.loc(node), "",
+                                           f"nested deeper than {MAX_DEPTH} levels of mappings and lists "
+                                           "once aliases are expanded; a tree file needs far fewer"))
+                return self._convert_collection(node)
+            finally:
+                self._depth -= 1
+        return self.loader.construct_object(node, deep=True)
+
+    def _convert_collection(self, node: yaml.CollectionNode) -> YMap | YList:
         if isinstance(node, yaml.MappingNode):
             self.loader.flatten_mapping(node)  # resolves YAML merge keys (<<)
             out = YMap(self.loc(node))
@@ -124,19 +195,22 @@ class _Converter:
                 out.key_locs[key] = self.loc(key_node)
                 out.value_locs[key] = self.loc(value_node)
             return out
-        if isinstance(node, yaml.SequenceNode):
-            seq = YList(self.loc(node))
-            for item in node.value:
-                seq.append(self.convert(item))
-                seq.item_locs.append(self.loc(item))
-            return seq
-        return self.loader.construct_object(node, deep=True)
+        seq = YList(self.loc(node))
+        for item in node.value:
+            seq.append(self.convert(item))
+            seq.item_locs.append(self.loc(item))
+        return seq
 
 
 def parse_text(text: str, path: Path) -> tuple[Any, list[Problem]]:
-    """Parse YAML `text` (named `path` in messages) → (located document or None, problems)."""
+    """Parse YAML `text` (named `path` in messages) → (located document or None, problems).
+
+    Never raises for bad input: syntax errors, alias cycles, excessive nesting and (as a last resort) a
+    RecursionError all come back as a single Problem.
+    """
     loader = yaml.SafeLoader(text)
     try:
+        _check_shape(text, path)
         node = loader.get_single_node()
         if node is None:
             return None, [Problem(Loc(path, 1, 1), "", "the file is empty; expected a mapping with version and root")]
@@ -149,6 +223,11 @@ def parse_text(text: str, path: Path) -> tuple[Any, list[Problem]]:
         return None, [Problem(loc, "", f"YAML syntax error: {what}")]
     except yaml.YAMLError as exc:
         return None, [Problem(Loc(path, 1, 1), "", f"YAML error: {exc}")]
+    except _Refused as exc:
+        return None, [exc.problem]
+    except RecursionError:
+        return None, [Problem(Loc(path, 1, 1), "", "the file nests too deeply to read (Python's recursion "
+                                                   f"limit); keep it under {MAX_DEPTH} levels")]
     finally:
         loader.dispose()
 

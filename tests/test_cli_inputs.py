@@ -1,0 +1,132 @@
+"""Bad flag values of `run`, `bench` and `eval` are refused (exit 2, the flag named) before anything starts;
+`bench latency` judges its p99s against README's targets; `eval puncture` honours `--connect`."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rvc_bt.bench.latency import P99_TARGET_MS, latency_verdict
+from rvc_bt.bench.mpc_bench import bench_mpc
+from rvc_bt.cli import main
+from rvc_bt.errors import UsageError
+
+ROOT = Path(__file__).resolve().parents[1]
+TREE = str(ROOT / "trees/navigate_only.yaml")
+FAST_S = 1.0  # a refusal parses flags only; starting a simulator takes seconds
+
+
+def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """Run the CLI in-process; assert exit 2 within FAST_S; return stderr."""
+    began = time.perf_counter()
+    code = main(argv)
+    elapsed = time.perf_counter() - began
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert elapsed < FAST_S, f"took {elapsed:.2f} s: the check did not come first"
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize(("flags", "words"), [
+    (["--max-duration", "nan"], "--max-duration nan"),
+    (["--max-duration", "-1"], "--max-duration -1"),
+    (["--max-duration", "0"], "--max-duration 0"),
+    (["--max-duration", "inf"], "--max-duration inf"),
+    (["--motion", "abc"], "--motion 'abc'"),
+    (["--motion", "50,99"], "--motion '50,99'"),
+    (["--seed", "-1"], "--seed -1"),
+], ids=["duration-nan", "duration-negative", "duration-zero", "duration-inf", "motion-malformed",
+        "motion-out-of-range", "seed-negative"])
+def test_run_refuses_bad_values_before_a_simulator_starts(flags: list[str], words: str, nothing_starts: list[str],
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    err = _refused(["run", TREE, "--no-record", *flags], capsys)
+    assert words in err
+    assert nothing_starts == []
+
+
+@pytest.mark.parametrize(("argv", "words"), [
+    (["mpc", "--procedures", "0"], "--procedures 0"),
+    (["mpc", "--horizon", "0"], "--horizon 0"),
+    (["mpc", "--seed", "-1"], "--seed -1"),
+    (["sim", "--duration", "nan"], "--duration nan"),
+    (["sim", "--duration", "-1"], "--duration -1"),
+    (["sim", "--repeat", "0"], "--repeat 0"),
+    (["trials", "--trials", "0"], "--trials 0"),
+    (["trials", "--workers", "0"], "--workers 0"),
+    (["trials", "--motion", "abc"], "--motion 'abc'"),
+    (["latency", "--trials", "0"], "--trials 0"),
+    (["soak", "--trials", "0"], "--trials 0"),
+], ids=["mpc-procedures", "mpc-horizon", "mpc-seed", "sim-duration-nan", "sim-duration-negative", "sim-repeat",
+        "trials-trials", "trials-workers", "trials-motion", "latency-trials", "soak-trials"])
+def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, nothing_starts: list[str],
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    err = _refused(["bench", *argv], capsys)
+    assert words in err
+    assert nothing_starts == []
+
+
+def test_bench_mpc_refuses_no_procedures_when_called_directly() -> None:
+    with pytest.raises(UsageError, match="procedures"):
+        bench_mpc(procedures=0)
+
+
+def _stat(p99: float | None) -> dict[str, Any]:
+    if p99 is None:
+        return {"n": 0, "min": None, "median": None, "mean": None, "p95": None, "p99": None, "max": None}
+    return {"n": 720, "min": p99 / 4, "median": p99 / 2, "mean": p99 / 2, "p95": p99 * 0.9, "p99": p99, "max": p99}
+
+
+@pytest.mark.parametrize(("plain", "cnn", "code", "met", "printed"), [
+    (3.0, 10.0, 0, True, ["p99 3.0 ms (target <= 5 ms): met", "with CNN p99 10.0 ms (target <= 25 ms): met"]),
+    (7.0, 10.0, 0, False, ["p99 7.0 ms (target <= 5 ms): NOT met"]),
+    (3.0, 30.0, 0, False, ["with CNN p99 30.0 ms (target <= 25 ms): NOT met"]),
+    (3.0, None, 0, True, ["with CNN p99 no samples (target <= 25 ms)"]),
+    (None, None, 1, None, ["no frame→command latency was measured"]),
+], ids=["both-met", "plain-missed", "cnn-missed", "no-cnn-ticks", "no-samples"])
+def test_bench_latency_judges_the_p99_against_the_readme_targets(
+        plain: float | None, cnn: float | None, code: int, met: bool | None, printed: list[str], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """A missed target is a measurement (printed, in the JSON, exit 0, as `bench sim`); no samples exits 1."""
+    import rvc_bt.bench.latency as latency
+
+    def fake(seed: int, tree: Path, trials: int = 1) -> dict[str, Any]:
+        return {"frame_to_command_ms": _stat(plain), "frame_to_command_cnn_ms": _stat(cnn), "trials": trials}
+
+    monkeypatch.setattr(latency, "bench_latency", fake)
+    out = tmp_path / "latency.json"
+    assert main(["bench", "latency", "--json", str(out)]) == code
+    captured = capsys.readouterr()
+    for words in printed:
+        assert words in captured.out + captured.err
+    saved = json.loads(out.read_text())
+    assert saved["target_met"] is met
+    assert saved["targets"]["frame_to_command_ms"] == {"p99_ms": plain, "target_p99_ms": 5.0,
+                                                       "met": None if plain is None else plain <= 5.0}
+
+
+def test_latency_targets_are_the_readme_p99s_and_inclusive() -> None:
+    assert P99_TARGET_MS == {"frame_to_command_ms": 5.0, "frame_to_command_cnn_ms": 25.0}
+    verdict = latency_verdict({"frame_to_command_ms": _stat(5.0), "frame_to_command_cnn_ms": _stat(25.0)})
+    assert verdict["target_met"] is True and verdict["samples"] == 1440
+
+
+def test_eval_puncture_uses_the_simulator_named_by_connect(monkeypatch: pytest.MonkeyPatch,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import rvc_bt.evaluation.puncture_eval as puncture_eval
+
+    seen: list[tuple[int, int, tuple[str, ...]]] = []
+
+    def fake(runs: int, seed: int, *_args: Any, connect: tuple[str, ...] = (), **_kwargs: Any) -> dict[str, Any]:
+        seen.append((runs, seed, connect))
+        return {"runs": runs, "ok": True}
+
+    monkeypatch.setattr(puncture_eval, "evaluate_puncture", fake)
+    endpoint = "tcp/127.0.0.1:7999"
+    assert main(["eval", "puncture", "--runs", "2", "--seed", "7", "--connect", endpoint]) == 0
+    assert seen == [(2, 7, (endpoint,))]
+    capsys.readouterr()
