@@ -3,6 +3,23 @@
 `OpenCVCamera` is the device (cv2.VideoCapture: a device index, a video file or a GStreamer pipeline) with
 the lerobot-style lifecycle; `CameraPublisher` puts its frames on Zenoh and reconnects, with a bounded
 back-off, when the device drops (end of a file counts as a drop).
+
+What a device delivers is made into the configured encoding (bgr8 HxWx3 or mono8 HxW, uint8) by
+`to_encoding`, frame by frame:
+
+- uint16 (V4L2 Y16, GStreamer GRAY16/BGR16): scaled over the full range, round(v / 257), so 65535 is 255.
+  A sensor that puts 10 or 12 bits in a 16-bit word comes out dark: have the pipeline deliver 8 bits.
+  Frame-by-frame min/max stretching was not chosen: it would change brightness between frames under the
+  NCC contact detector. Any other dtype (float, signed) has no range we could assume and is refused.
+- HxWx4 (BGRA/BGRx, OpenCV's channel order): the fourth channel is dropped.
+- HxW or HxWx1 grey, and HxWx3 BGR: converted to the encoding with cv2.cvtColor where they differ.
+- Anything else (2 channels, e.g. raw YUYV; 1-D, 4-D or empty arrays) is refused.
+
+A refused frame, or one the wire codec still rejects, is a bad frame: it is skipped, counted
+(`CameraPublisher.bad_frames`, `last_bad_frame`; `OpenCVCamera.bad_frames` for the background reader),
+logged at most once a second with the number suppressed, and the next frame is read. It is not a device
+drop: no reconnection, and `seq` counts published frames only. The first frame of each kind that needed
+converting is logged once ("camera frames converted").
 """
 
 from __future__ import annotations
@@ -11,6 +28,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -20,8 +38,8 @@ import cv2
 import numpy as np
 import zenoh
 
-from rvc_bt.errors import DeviceError, UsageError
-from rvc_bt.log import get_logger
+from rvc_bt.errors import DeviceError, RvcError, UsageError, WireError
+from rvc_bt.log import RateLimitedLog, get_logger
 from rvc_bt.transport.bus import TypedPublisher, serve
 from rvc_bt.transport.codec import CameraInfo, Frame
 from rvc_bt.transport.keys import Keys
@@ -29,6 +47,46 @@ from rvc_bt.transport.keys import Keys
 _log = get_logger("drivers.camera")
 
 PixelEncoding = Literal["bgr8", "mono8"]
+
+
+class BadFrameError(RvcError, ValueError):
+    """One frame from the device that cannot be made into the configured encoding; the next may be fine."""
+
+
+def to_encoding(image: np.ndarray, encoding: PixelEncoding,
+                on_converted: Callable[[str], None] | None = None) -> np.ndarray:
+    """Make a captured image into `encoding`: bgr8 HxWx3 or mono8 HxW, uint8, C-contiguous (see the module).
+
+    `on_converted(kind)` is told, e.g. "uint16 HxWx3", when the source format needed more than a colour
+    conversion. Does not block.
+
+    Raises:
+        BadFrameError: the dtype or shape has no sensible conversion (names both, and what is accepted).
+    """
+    if not isinstance(image, np.ndarray):
+        raise BadFrameError(f"frame is a {type(image).__name__}, expected a numpy array")
+    if image.ndim not in (2, 3) or image.size == 0 or (image.ndim == 3 and image.shape[2] not in (1, 3, 4)):
+        raise BadFrameError(f"frame {image.dtype} {image.shape}: expected HxW grey, HxWx3 BGR or HxWx4 BGRA")
+    kind = f"{image.dtype} HxW" if image.ndim == 2 else f"{image.dtype} HxWx{image.shape[2]}"
+    if image.dtype == np.uint16:
+        image = ((image.astype(np.uint32) * 255 + 32767) // 65535).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        raise BadFrameError(f"frame {image.dtype} {image.shape}: expected dtype uint8 or uint16")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    elif image.ndim == 3 and image.shape[2] == 4:
+        image = image[:, :, :3]  # BGRA/BGRx: drop the fourth channel
+    image = np.ascontiguousarray(image)
+    try:
+        if encoding == "mono8" and image.ndim == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        elif encoding == "bgr8" and image.ndim == 2:
+            image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    except cv2.error as exc:
+        raise BadFrameError(f"frame {kind}: OpenCV could not convert it to {encoding}: {exc}") from None
+    if on_converted is not None and kind not in ("uint8 HxW", "uint8 HxWx3"):
+        on_converted(kind)
+    return np.ascontiguousarray(image)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -96,6 +154,9 @@ class OpenCVCamera:
         self._reader: threading.Thread | None = None
         self.actual_fps: float | None = None
         self.actual_size: tuple[int, int] | None = None
+        self.bad_frames = 0  # frames the background reader skipped (see the module)
+        self._converted_kinds: set[str] = set()
+        self._warn_bad = RateLimitedLog(_log)
 
     def __repr__(self) -> str:
         return f"OpenCVCamera({self.config.source!r})"
@@ -145,17 +206,27 @@ class OpenCVCamera:
                 raise DeviceError(f"{self} failed to set fps={cfg.fps} ({actual_fps=}).")
 
     def read(self) -> np.ndarray:
-        """Block for the next frame (bgr8 HxWx3 or mono8 HxW); DeviceError when the device gives none."""
+        """Block for the next frame, in the configured encoding (bgr8 HxWx3 or mono8 HxW, uint8).
+
+        Raises:
+            DeviceError: the device gave no frame (dropped, end of file, not connected).
+            BadFrameError: it gave one that cannot be converted (see the module); the next may be fine.
+        """
         if self._cap is None:
             raise DeviceError(f"{self} is not connected: call connect() first")
         ok, image = self._cap.read()
         if not ok or image is None:
             raise DeviceError(f"{self}: read failed (device dropped or end of file)")
-        if self.config.encoding == "mono8" and image.ndim == 3:
-            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        elif self.config.encoding == "bgr8" and image.ndim == 2:
-            image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-        return np.ascontiguousarray(image)
+        try:
+            return to_encoding(image, self.config.encoding, self._note_conversion)
+        except BadFrameError as exc:
+            raise BadFrameError(f"{self}: {exc}") from None
+
+    def _note_conversion(self, kind: str) -> None:
+        if kind not in self._converted_kinds:
+            self._converted_kinds.add(kind)
+            _log.info("camera frames converted", source=str(self.config.source), source_format=kind,
+                      encoding=self.config.encoding)
 
     def start_reader(self) -> None:
         """Start a daemon thread that keeps the newest frame for `read_latest`/`async_read`."""
@@ -169,6 +240,11 @@ class OpenCVCamera:
         while not self._stop_reader.is_set():
             try:
                 image = self.read()
+            except BadFrameError as exc:
+                self.bad_frames += 1
+                self._warn_bad.warning("camera frame skipped", source=str(self.config.source), error=str(exc),
+                                       bad_frames=self.bad_frames)
+                continue
             except DeviceError as exc:
                 _log.warning("camera reader stopped", source=str(self.config.source), error=str(exc))
                 return
@@ -236,6 +312,9 @@ class CameraPublisher:
         self.max_rate_hz = max_rate_hz
         self.published = 0
         self.reconnects = 0
+        self.bad_frames = 0  # read but not published: no conversion, or the codec refused it
+        self.last_bad_frame = ""
+        self._warn_bad = RateLimitedLog(_log)
 
     def camera_info(self) -> CameraInfo:
         """What the camera is now: actual size and rate (configured or 30 Hz when the device says none)."""
@@ -250,6 +329,8 @@ class CameraPublisher:
     def run(self, stop: threading.Event, max_frames: int | None = None) -> int:
         """Publish until `stop` is set or `max_frames` are out; blocks. Returns the frames published.
 
+        A bad frame (see the module) is counted in `bad_frames` and skipped; it never ends the run.
+
         Raises:
             DeviceError: the first connection fails, or reconnection gave up after `max_attempts`.
         """
@@ -262,6 +343,9 @@ class CameraPublisher:
             while not stop.is_set() and (max_frames is None or self.published < max_frames):
                 try:
                     image = self.camera.read()
+                except BadFrameError as exc:
+                    self._skip(exc)
+                    continue
                 except DeviceError as exc:
                     _log.warning("camera dropped", source=str(self.camera.config.source), error=str(exc))
                     if not self._reconnect(stop):
@@ -271,7 +355,11 @@ class CameraPublisher:
                 frame = Frame(seq=self.published, stamp_s=time.time(), width=width, height=height,
                               encoding=self.camera.config.encoding, px_per_mm=self.camera.config.px_per_mm,
                               image=image)
-                publisher.put(frame, jpeg_quality=self.jpeg_quality)
+                try:
+                    publisher.put(frame, jpeg_quality=self.jpeg_quality)
+                except WireError as exc:
+                    self._skip(exc)
+                    continue
                 self.published += 1
                 if period_s:  # a rate cap, e.g. for a file source that reads as fast as it decodes
                     next_s = max(next_s + period_s, time.monotonic())
@@ -280,7 +368,16 @@ class CameraPublisher:
             publisher.close()
             queryable.undeclare()
             self.camera.disconnect()
+            _log.info("camera publisher stopped", source=str(self.camera.config.source),
+                      published=self.published, reconnects=self.reconnects, bad_frames=self.bad_frames)
         return self.published
+
+    def _skip(self, exc: Exception) -> None:
+        """Count a frame that could not be published and go on with the next (a warning at most each second)."""
+        self.bad_frames += 1
+        self.last_bad_frame = str(exc)
+        self._warn_bad.warning("camera frame skipped", source=str(self.camera.config.source), error=str(exc),
+                               bad_frames=self.bad_frames)
 
     def _reconnect(self, stop: threading.Event) -> bool:
         """Reopen the device with back-off; False when stopped first; DeviceError after max attempts."""

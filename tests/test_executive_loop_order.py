@@ -130,3 +130,47 @@ def test_the_state_hook_runs_before_the_frame_is_awaited() -> None:
     assert journal.events[:4] == ["state 0", "prepare 0", "frame 0", "command 0"]
     assert journal.events[6:8] == ["state 1", "prepare 1"]
     assert seen[:3] == [(0, True), (1, True), (2, True)]
+
+
+class Done(py_trees.behaviour.Behaviour):
+    """An abort policy that is done at once (the real one retracts)."""
+
+    def update(self) -> py_trees.common.Status:
+        return py_trees.common.Status.SUCCESS
+
+
+def _raising_hook(executive: Executive, at_tick: int, error: BaseException) -> None:
+    """Make the executive's on_tick raise `error` at tick `at_tick`, after that tick's command went out."""
+    inner = executive.on_tick
+    assert inner is not None
+
+    def hook(tick: int, state: RobotState, command: RobotCommand | None, entries: dict) -> None:
+        inner(tick, state, command, entries)
+        if tick == at_tick:
+            raise error
+
+    executive.on_tick = hook
+
+
+def test_a_hook_that_raises_fails_the_trial_safely_and_runs_the_abort_policy() -> None:
+    journal = Journal()
+    executive, publisher = _executive(journal, ticks=50)
+    executive.abort_root = Done("abort")
+    _raising_hook(executive, 2, ValueError("snapshot field is not JSON"))
+    outcome = executive.run(max_duration_s=10.0)
+    assert outcome.status == "failure"
+    assert "internal error: ValueError: snapshot field is not JSON" in outcome.reason
+    assert "abort policy: completed" in outcome.reason
+    # Tick 2 answered state 1 with a velocity; the halt answers the next state, 2, with zero.
+    assert [(c.seq, c.dq[0]) for c in publisher.sent[:3]] == [(0, 1e-4), (1, 1e-4), (2, 0.0)]
+
+
+def test_an_interrupt_after_a_tick_s_command_halts_with_the_next_seq_not_a_stale_one() -> None:
+    journal = Journal()
+    executive, publisher = _executive(journal, ticks=50)
+    _raising_hook(executive, 2, KeyboardInterrupt())
+    outcome = executive.run(max_duration_s=10.0)
+    assert outcome.status == "interrupted"
+    seqs = [c.seq for c in publisher.sent]
+    assert seqs == sorted(set(seqs)), seqs  # never a seq the device already has a command for
+    assert publisher.sent[-1].seq == 2 and publisher.sent[-1].dq == (0.0,) * N_JOINTS

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -103,6 +104,30 @@ def test_a_signal_halts_the_trial_and_exits_non_zero(tmp_path: Path, sig: int) -
     assert "interrupted" in stdout
     summary = json.loads(out.read_text())
     assert summary["status"] == "interrupted" and summary["outcome"] == "failure"
+
+
+def test_ctrl_c_in_a_terminal_reaches_only_the_executive_so_the_abort_policy_can_retract(tmp_path: Path) -> None:
+    """A terminal's Ctrl-C signals the whole foreground process group. The embedded simulator runs in its
+    own session, so it outlives the signal: the robot gets its zero and the abort policy completes."""
+    out = tmp_path / "run.json"
+    cmd = _rvc("run", str(ROOT / "tests/run_trees/navigate_hold_abort.yaml"), "--seed", "23", "--json", str(out))
+    cmd[cmd.index("warning")] = "info"
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                           start_new_session=True)  # the group a terminal would signal: the run and its children
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and "goal_chosen" not in (line := run.stderr.readline()):
+            assert line or run.poll() is None, "run ended before it started moving"
+        time.sleep(1.0)
+        os.killpg(run.pid, signal.SIGINT)
+        run.communicate(timeout=90)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    summary = json.loads(out.read_text())
+    assert summary["status"] == "interrupted", summary
+    assert "abort policy: completed" in summary["reason"], summary["reason"]
 
 
 def test_a_failed_tree_runs_its_abort_policy(tmp_path: Path) -> None:

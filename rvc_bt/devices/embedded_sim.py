@@ -23,8 +23,10 @@ def free_loopback_endpoint() -> str:
 
 def start_simulator(args: Sequence[str], ready_timeout_s: float = 60.0) -> subprocess.Popen[str]:
     """Start `python -m sim ARGS` and wait for its ready line (blocks); the caller stops it."""
+    # Its own session: a Ctrl-C in the terminal goes to the executive only, which stops the robot, runs the
+    # abort policy (it needs the device) and then stops the simulator; --exit-with-parent covers a crash.
     proc = subprocess.Popen([sys.executable, "-m", "sim", "--exit-with-parent", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
+                            stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     assert proc.stdout is not None
     deadline = time.monotonic() + ready_timeout_s
     while time.monotonic() < deadline:

@@ -95,13 +95,25 @@ class Context:
         return out
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return [_jsonable(v) for v in value.tolist()]
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+def _jsonable(value: Any, depth: int = 0) -> Any:
+    """`value` as JSON can carry it, whatever a plug-in put in `shared`: non-finite numbers become None,
+    arrays and tuples lists, mapping keys strings, and anything else (or anything nested deeper than
+    _MAX_DEPTH) its repr, so a snapshot or a recording never fails to encode because of one entry."""
+    if value is None or (isinstance(value, (bool, str, int)) and not isinstance(value, np.integer)):
+        return value
     if isinstance(value, (float, np.floating)):
         return None if not np.isfinite(value) else round(float(value), 9)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    return value
+    if isinstance(value, (np.integer, np.bool_)):
+        return value.item()
+    if depth >= _MAX_DEPTH:
+        return repr(value)
+    if isinstance(value, np.ndarray):
+        return [_jsonable(v, depth + 1) for v in value.tolist()]
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v, depth + 1) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v, depth + 1) for k, v in value.items()}
+    return repr(value)
+
+
+_MAX_DEPTH = 20  # nesting of shared entries kept as structure; deeper (or cyclic) parts become their repr

@@ -119,8 +119,11 @@ class Executive:
             status, reason = "interrupted", "interrupted (SIGINT/SIGTERM)"
         except DeviceError as exc:
             status, reason = "device_lost", str(exc)
+        except Exception as exc:  # a bug in a hook or a plug-in: fail the trial safely, never crash out of it
+            _log.exception("run_error", error=repr(exc))
+            status, reason = "failure", f"internal error: {type(exc).__name__}: {exc}"
         finally:
-            last_seq = self._halt(state, last_seq)
+            last_seq = self._halt(last_seq)
         if status in ("failure", "interrupted", "timeout") and self.abort_root is not None and state is not None:
             self.abort_status = self._run_abort(last_seq)
             reason += f"; abort policy: {self.abort_status}"
@@ -184,6 +187,9 @@ class Executive:
             outcome = "interrupted"
         except DeviceError as exc:
             outcome = f"device lost ({exc})"
+        except Exception as exc:  # as in the run: the robot still gets its zero below
+            _log.exception("abort_policy_error", error=repr(exc))
+            outcome = f"failed (internal error: {type(exc).__name__}: {exc})"
         finally:
             if self.abort_root.status == py_trees.common.Status.RUNNING:
                 self.abort_root.stop(py_trees.common.Status.INVALID)
@@ -195,17 +201,28 @@ class Executive:
         _log.warning("abort_policy_end", outcome=outcome)
         return outcome
 
-    def _halt(self, state: RobotState | None, last_seq: int) -> int:
+    def _halt(self, last_seq: int) -> int:
         """Stop whatever runs (terminate → zero velocity) and send that zero for the next step.
 
-        Returns the seq of the last state answered, so an abort policy continues from the next one.
+        The zero answers the newest state the robot link took: that state itself when the tick that took it
+        ended before its command went out, else the device's next one (a command with an answered seq would
+        be refused as stale). Returns the seq of the last state answered, so an abort policy continues from
+        the next one.
         """
         if self.root.status == py_trees.common.Status.RUNNING:
-            self.root.stop(py_trees.common.Status.INVALID)
-        if state is None:
+            try:
+                self.root.stop(py_trees.common.Status.INVALID)
+            except Exception as exc:  # a plug-in's terminate that raises must not skip the zero below
+                _log.exception("halt_stop_error", error=repr(exc))
+        current = self.robot.state
+        if current is None:
             return last_seq
+        sent = self.robot.last_command
         try:
-            nxt = self._next_state(state.seq, min(1.0, self.state_timeout_s))
+            if sent is not None and sent.seq >= current.seq:
+                nxt = self._next_state(current.seq, min(1.0, self.state_timeout_s))
+            else:
+                nxt = current
         except (DeviceError, KeyboardInterrupt):
             return last_seq
         self.robot.begin_tick(nxt)

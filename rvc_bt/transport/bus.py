@@ -16,32 +16,13 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from rvc_bt.errors import DeviceError, WireError
-from rvc_bt.log import get_logger
+from rvc_bt.log import RateLimitedLog, get_logger
 from rvc_bt.transport.codec import decode, encode
 
 M = TypeVar("M")
 R = TypeVar("R")
 
 _log = get_logger("transport.bus")
-
-
-class _RateLimitedLog:
-    """Log the first event at once, then at most one line per `period_s` with the count suppressed."""
-
-    def __init__(self, period_s: float = 1.0) -> None:
-        self._period_s = period_s
-        self._last_s = -float("inf")
-        self._suppressed = 0
-        self._lock = threading.Lock()
-
-    def warning(self, event: str, **fields: Any) -> None:
-        now = time.monotonic()
-        with self._lock:
-            if now - self._last_s < self._period_s:
-                self._suppressed += 1
-                return
-            suppressed, self._suppressed, self._last_s = self._suppressed, 0, now
-        _log.warning(event, suppressed_since_last=suppressed, **fields)
 
 
 class _Waiter(Generic[M]):
@@ -73,8 +54,8 @@ class TypedSubscriber(Generic[M]):
         self.errors = 0
         self.callback_errors = 0
         self.last_error: WireError | None = None
-        self._warn = _RateLimitedLog()
-        self._warn_callback = _RateLimitedLog()
+        self._warn = RateLimitedLog(_log)
+        self._warn_callback = RateLimitedLog(_log)
         self._closed = False
         self.on_arrival: Callable[[float, zenoh.ZBytes], None] | None = None
         self._sub = session.declare_subscriber(key, self._on_sample)
@@ -312,7 +293,7 @@ def serve_requests(session: zenoh.Session, key: str, kind: type[R],
 
 
 def _declare(session: zenoh.Session, key: str, answer: Callable[[zenoh.Query], object]) -> zenoh.Queryable:
-    warn = _RateLimitedLog()
+    warn = RateLimitedLog(_log)
 
     def on_query(query: zenoh.Query) -> None:
         try:
