@@ -36,7 +36,9 @@ def test_estop_latches_and_resets_over_the_network() -> None:
 def test_estop_without_a_robot_says_so() -> None:
     proc = _estop(f"tcp/127.0.0.1:{free_port()}", "--timeout", "0.5")
     assert proc.returncode == 1
-    assert "no robot state confirmed it within 0.5 s" in proc.stderr
+    # it waited CONNECT_WAIT_S (2 s) for a robot to appear before giving up, and says so
+    assert "no robot state confirmed it within 2." in proc.stderr
+    assert "no e-stop subscriber was seen" in proc.stderr
 
 
 def test_a_timeout_that_is_not_above_zero_is_refused_before_any_session_opens() -> None:

@@ -152,3 +152,20 @@ def test_a_condition_that_raises_does_not_hold() -> None:
     cond.tick_once()
     assert cond.status == py_trees.common.Status.FAILURE
     assert "sensor exploded" in cond.feedback_message
+
+
+def test_a_hold_logs_its_stop_once_not_every_tick() -> None:
+    import structlog
+
+    robot = RobotLink(CapturingPublisher(), 5)  # type: ignore[arg-type]
+    with structlog.testing.capture_logs() as logs:
+        for seq, action in enumerate(["hold", "hold", "hold", "move", "hold", "guard", "guard"]):
+            robot.begin_tick(_state(seq))
+            if action == "move":
+                robot.command(np.full(5, 1e-4), reason="move")
+            else:
+                robot.stop(action)
+            robot.flush()
+    stops = [entry["reason"] for entry in logs if entry["event"] == "robot_stop"]
+    assert stops == ["hold", "hold", "guard"]  # a new stop after a motion, or a new reason, is logged again
+    assert robot.log.stops == 6  # every stop is still counted

@@ -174,3 +174,28 @@ def test_an_interrupt_after_a_tick_s_command_halts_with_the_next_seq_not_a_stale
     seqs = [c.seq for c in publisher.sent]
     assert seqs == sorted(set(seqs)), seqs  # never a seq the device already has a command for
     assert publisher.sent[-1].seq == 2 and publisher.sent[-1].dq == (0.0,) * N_JOINTS
+
+
+class Retract(py_trees.behaviour.Behaviour):
+    """An abort policy that keeps commanding a velocity (the real one retracts)."""
+
+    def __init__(self, robot: RobotLink) -> None:
+        super().__init__("retract")
+        self.robot = robot
+
+    def update(self) -> py_trees.common.Status:
+        self.robot.command(np.full(N_JOINTS, 2e-4), reason="retract")
+        return py_trees.common.Status.RUNNING
+
+
+def test_the_abort_policy_s_last_zero_never_reuses_an_answered_seq() -> None:
+    journal = Journal()
+    executive, publisher = _executive(journal, ticks=50)
+    executive.abort_root = Retract(executive.robot)
+    _raising_hook(executive, 2, KeyboardInterrupt())  # the run: interrupted after tick 2's command
+    _raising_hook(executive, 4, ValueError("a recorder bug"))  # the abort policy: fails after tick 4's command
+    outcome = executive.run(max_duration_s=10.0)
+    assert outcome.status == "interrupted" and "abort policy: failed (internal error: ValueError" in outcome.reason
+    sent = [(c.seq, c.dq[0]) for c in publisher.sent]
+    assert [seq for seq, _ in sent] == list(range(len(sent))), sent  # one command per state, none repeated
+    assert sent[-2:] == [(4, 2e-4), (5, 0.0)]  # the retract's last velocity, then the zero for the next state

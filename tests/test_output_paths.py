@@ -81,3 +81,37 @@ def test_the_recorder_names_a_path_it_cannot_write(tmp_path: Path) -> None:
     with pytest.raises(UsageError) as e:
         TrialRecorder(tmp_path, None, Keys("rvc"), {"tree": "t"})
     assert str(tmp_path) in str(e.value)
+
+
+def test_devices_pipes_and_symlinks_are_judged_by_what_they_are(tmp_path: Path) -> None:
+    import os
+
+    assert writable_file("--json", Path("/dev/null")) == Path("/dev/null")  # worked before the checks: still does
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    assert writable_file("--json", fifo) == fifo
+    folder = tmp_path / "a_folder"
+    folder.mkdir()
+    to_folder = tmp_path / "link_to_folder"
+    to_folder.symlink_to(folder)
+    with pytest.raises(UsageError, match="is a folder"):
+        writable_file("--json", to_folder)
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "missing_folder" / "x.json")  # would create in a folder that does not exist
+    assert writable_file("--json", dangling) == dangling  # its target's folder can be created under tmp_path
+    blocked = tmp_path / "blocked"
+    (tmp_path / "a_file").write_text("x")
+    blocked.symlink_to(tmp_path / "a_file" / "x.json")  # the target's parent is a file: nothing can go there
+    with pytest.raises(UsageError, match="is not a folder"):
+        writable_file("--json", blocked)
+
+
+def test_calibrate_checks_its_output_paths_before_the_robot_moves(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    started = time.monotonic()
+    assert main(["calibrate", "--out", str(tmp_path)]) == 2
+    assert main(["calibrate", "--json", str(tmp_path)]) == 2
+    assert main(["calibrate", "--seed", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {tmp_path}: is a folder" in err and f"--json {tmp_path}: is a folder" in err and "--seed -1" in err
+    assert time.monotonic() - started < 3.0  # no simulator started (that takes seconds)

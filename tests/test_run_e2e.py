@@ -110,7 +110,8 @@ def test_ctrl_c_in_a_terminal_reaches_only_the_executive_so_the_abort_policy_can
     """A terminal's Ctrl-C signals the whole foreground process group. The embedded simulator runs in its
     own session, so it outlives the signal: the robot gets its zero and the abort policy completes."""
     out = tmp_path / "run.json"
-    cmd = _rvc("run", str(ROOT / "tests/run_trees/navigate_hold_abort.yaml"), "--seed", "23", "--json", str(out))
+    cmd = _rvc("run", str(ROOT / "tests/run_trees/navigate_hold_abort.yaml"), "--seed", "23", "--json", str(out),
+               "--no-record")
     cmd[cmd.index("warning")] = "info"
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
                            start_new_session=True)  # the group a terminal would signal: the run and its children

@@ -67,14 +67,17 @@ def writable_file(flag: str, path: Path) -> Path:
     Raises:
         UsageError: naming `flag` and `path`, with the reason.
     """
-    if path.is_dir():
+    target = path.resolve()  # a symlink is checked where it points (a dangling one: where it would create)
+    if target.is_dir():
         raise UsageError(f"{flag} {path}: is a folder, expected a file path")
-    if path.exists():
-        if not path.is_file():
+    if target.exists():
+        if target.is_char_device() or target.is_fifo():  # /dev/null, /dev/stdout on a pipe: written as before
+            return path
+        if not target.is_file():
             raise UsageError(f"{flag} {path}: exists and is not a regular file")
-        if not os.access(path, os.W_OK):
+        if not os.access(target, os.W_OK):
             raise UsageError(f"{flag} {path}: the file exists and is not writable")
-    _check_folder_can_hold(flag, path, path.parent)
+    _check_folder_can_hold(flag, path, target.parent)
     return path
 
 

@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
 
+from rvc_bt.commands._arg_checks import int_at_least, writable_file
 from rvc_bt.control.mpc import MpcSettings, RcmMpc
 from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.errors import DeviceError, UsageError
@@ -33,6 +32,7 @@ from rvc_bt.skills.calibrate import CalibrateParams
 from rvc_bt.transport.codec import CameraInfo
 from rvc_bt.transport.frame_timing import frame_due
 from rvc_bt.transport.session import TransportConfig
+from rvc_bt.tree.messages import bound_phrase
 
 NAME = "calibrate"
 HELP = "calibrate the camera-robot map (grid at working height, tip tracking, affine fit) and save it"
@@ -69,23 +69,9 @@ def calibration_params(args: argparse.Namespace) -> CalibrateParams:
         problems = []
         for err in exc.errors():
             name = str(err["loc"][0]) if err["loc"] else ""
-            problems.append(f"{_FLAG_OF_PARAM.get(name, name)} {values.get(name)!r}: {_bound_text(err)}")
+            words = bound_phrase(err) or str(err.get("msg", err["type"]))
+            problems.append(f"{_FLAG_OF_PARAM.get(name, name)} {values.get(name)!r}: {words}")
         raise UsageError("; ".join(problems)) from None
-
-
-_BOUND_WORDS = {"greater_than_equal": ("ge", "at least"), "less_than_equal": ("le", "at most"),
-                "greater_than": ("gt", "above"), "less_than": ("lt", "below")}
-
-
-def _bound_text(err: Any) -> str:
-    """`must be at least 0.15` for a bound pydantic refused; NaN is `not a number`; else pydantic's words."""
-    value = err.get("input")
-    if isinstance(value, float) and math.isnan(value):
-        return "not a number"
-    kind = _BOUND_WORDS.get(err["type"])
-    if kind is not None:
-        return f"must be {kind[1]} {(err.get('ctx') or {}).get(kind[0])}"
-    return str(err.get("msg", err["type"]))
 
 
 def calibrate_over(link: DeviceLink, robot: RobotModel, camera: CameraInfo,
@@ -120,6 +106,11 @@ def calibrate_over(link: DeviceLink, robot: RobotModel, camera: CameraInfo,
 
 def run(args: argparse.Namespace) -> int:
     params = calibration_params(args)
+    int_at_least("--seed", args.seed, 0)
+    if args.check is None:  # checked before the robot moves: a bad path would lose the calibration after it
+        writable_file("--out", args.out)
+    if args.json:
+        writable_file("--json", args.json)
     proc: subprocess.Popen[str] | None = None
     endpoints = list(args.connect)
     if not endpoints:

@@ -45,8 +45,9 @@ def run(args: argparse.Namespace) -> int:
         source = f"rvc-bt estop@{socket.gethostname()}"
         # A put before Zenoh has met the robot goes nowhere: wait (at least CONNECT_WAIT_S) for its e-stop
         # subscriber first, so even a short --timeout sends a stop the robot receives.
-        publisher.wait_for_subscribers(max(args.timeout, CONNECT_WAIT_S))
-        deadline = time.monotonic() + args.timeout
+        started = time.monotonic()
+        reached = publisher.wait_for_subscribers(max(args.timeout, CONNECT_WAIT_S))
+        deadline = max(started + args.timeout, time.monotonic())  # the timeout counts from the start
         confirmed = None
         while confirmed is None:  # sent at least once, then again every 0.2 s until confirmed or timed out
             publisher.put(EStop(engaged=engaged, source=source, stamp_s=time.time()))
@@ -55,8 +56,9 @@ def run(args: argparse.Namespace) -> int:
             if left <= 0.2:
                 break
         if confirmed is None:
+            seen = "" if reached else "; no e-stop subscriber was seen, is the robot on this network?"
             raise DeviceError(f"e-stop {'engage' if engaged else 'reset'} sent on {keys.estop!r}, but no robot "
-                              f"state confirmed it within {args.timeout:.1f} s (is the robot on this network?)")
+                              f"state confirmed it within {time.monotonic() - started:.1f} s{seen}")
         sys.stdout.write(f"robot {'e-stopped (latched; release with rvc-bt estop --reset)' if engaged else 'released'}"
                          f" (state seq {confirmed.seq}, mode {confirmed.mode})\n")
         return 0

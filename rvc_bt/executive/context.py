@@ -82,7 +82,7 @@ class Context:
         tip = self.perception.tip
         if tip is not None:
             out["tip_px"] = list(tip.uv_px) if tip.uv_px else None
-            out["tip_confidence"] = round(tip.confidence, 3)
+            out["tip_confidence"] = _jsonable(round(tip.confidence, 3))
         if self.perception.contact is not None:
             out["ncc_score"] = _jsonable(self.perception.contact.score)
             out["ncc_drop"] = _jsonable(self.perception.contact.drop)
@@ -91,7 +91,7 @@ class Context:
         if roi is not None:
             out["ncc_roi_px"] = list(roi)
         if self.perception.puncture_probability is not None:
-            out["p_puncture"] = round(self.perception.puncture_probability, 4)
+            out["p_puncture"] = _jsonable(round(self.perception.puncture_probability, 4))
         return out
 
 

@@ -54,6 +54,7 @@ class RobotLink:
         self.log = CommandLog()
         self.last_dq = np.zeros(n_joints)
         self.last_command: RobotCommand | None = None
+        self._stop_reason_logged: str | None = None  # the reason of the stop last logged, while stopped
 
     @property
     def q(self) -> Array:
@@ -84,12 +85,19 @@ class RobotLink:
             values = np.zeros(self.n_joints)
         self._pending = values
         self._pending_reason = reason
+        self._stop_reason_logged = None  # a motion: the next stop is logged again
 
     def stop(self, reason: str = "") -> None:
-        """Command zero velocity for this tick (halted skill, guard failure, shutdown)."""
+        """Command zero velocity for this tick (halted skill, guard failure, shutdown).
+
+        Logged when the robot starts stopping or the reason changes, not on every tick of a hold (a log
+        call costs tens of µs on the frame → command path, and 60 identical lines a second say nothing).
+        """
         self.log.stops += 1
-        _log.info("robot_stop", reason=reason)
+        if reason != self._stop_reason_logged:
+            _log.info("robot_stop", reason=reason)
         self.command(np.zeros(self.n_joints), reason=reason or "stop")
+        self._stop_reason_logged = reason
 
     def flush(self) -> RobotCommand | None:
         """Publish this tick's one command (zero when nothing was set); returns it."""

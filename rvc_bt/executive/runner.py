@@ -9,7 +9,6 @@ the running skill is halted and a zero-velocity command goes out.
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -191,32 +190,42 @@ class Executive:
             _log.exception("abort_policy_error", error=repr(exc))
             outcome = f"failed (internal error: {type(exc).__name__}: {exc})"
         finally:
-            if self.abort_root.status == py_trees.common.Status.RUNNING:
-                self.abort_root.stop(py_trees.common.Status.INVALID)
-            with contextlib.suppress(DeviceError, KeyboardInterrupt):
-                nxt = self._next_state(last_seq, min(1.0, self.state_timeout_s))
-                self.robot.begin_tick(nxt)
-                self.robot.stop("abort policy ended")
-                self.robot.flush()
+            self._stop_tree(self.abort_root)
+            self._send_zero("abort policy ended")
         _log.warning("abort_policy_end", outcome=outcome)
         return outcome
 
     def _halt(self, last_seq: int) -> int:
-        """Stop whatever runs (terminate → zero velocity) and send that zero for the next step.
+        """Stop whatever runs (terminate → zero velocity) and send that zero (`_send_zero`).
 
-        The zero answers the newest state the robot link took: that state itself when the tick that took it
-        ended before its command went out, else the device's next one (a command with an answered seq would
-        be refused as stale). Returns the seq of the last state answered, so an abort policy continues from
-        the next one.
+        Returns the seq of the last state answered, so an abort policy continues from the next one.
         """
-        if self.root.status == py_trees.common.Status.RUNNING:
-            try:
-                self.root.stop(py_trees.common.Status.INVALID)
-            except Exception as exc:  # a plug-in's terminate that raises must not skip the zero below
-                _log.exception("halt_stop_error", error=repr(exc))
+        self._stop_tree(self.root)
+        nxt = self._send_zero("run ended")
+        if nxt is None:
+            return last_seq
+        if self.snapshots is not None:
+            self.snapshots.maybe_publish(self.ticks, nxt.stamp_s, self.entries(), force=True)
+        return nxt.seq
+
+    @staticmethod
+    def _stop_tree(root: py_trees.behaviour.Behaviour) -> None:
+        """Terminate a running tree; a plug-in's terminate that raises is logged and must not skip the zero."""
+        if root.status != py_trees.common.Status.RUNNING:
+            return
+        try:
+            root.stop(py_trees.common.Status.INVALID)
+        except Exception as exc:
+            _log.exception("stop_tree_error", tree=root.name, error=repr(exc))
+
+    def _send_zero(self, reason: str) -> RobotState | None:
+        """Command zero velocity for the newest state the robot link took: that state itself when the tick
+        that took it ended before its command went out, else the device's next one (a command with an
+        answered seq would be refused as stale). Returns the state answered; None when there is none
+        (no state yet, or the device did not answer within a second, or a further interrupt)."""
         current = self.robot.state
         if current is None:
-            return last_seq
+            return None
         sent = self.robot.last_command
         try:
             if sent is not None and sent.seq >= current.seq:
@@ -224,10 +233,8 @@ class Executive:
             else:
                 nxt = current
         except (DeviceError, KeyboardInterrupt):
-            return last_seq
+            return None
         self.robot.begin_tick(nxt)
-        self.robot.stop("run ended")
+        self.robot.stop(reason)
         self.robot.flush()
-        if self.snapshots is not None:
-            self.snapshots.maybe_publish(self.ticks, nxt.stamp_s, self.entries(), force=True)
-        return nxt.seq
+        return nxt

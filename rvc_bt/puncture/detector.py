@@ -106,7 +106,6 @@ def _checked_fields(blob: dict[str, Any], path: Path) -> tuple[ModelConfig, dict
     return config, state, dict(summary)
 
 
-
 @dataclass(frozen=True)
 class ConfirmationRule:
     """Declare puncture when p ≥ `threshold` on `confirm_frames` consecutive camera frames, or at once when

@@ -78,7 +78,6 @@ def _positive_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 1
 
 
-
 def normalize_crops(crops: torch.Tensor) -> torch.Tensor:
     """(..., H, W) grey levels → zero mean, unit std per crop (std floored at 2 grey levels)."""
     x = crops.float()

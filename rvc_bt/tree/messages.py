@@ -24,7 +24,6 @@ def join_path(base: str, parts: tuple[Any, ...]) -> str:
     return out
 
 
-
 #: pydantic's bound checks → (the bound's ctx key, how a NaN message states the expectation).
 _BOUNDS = {"less_than_equal": ("le", "at most"), "greater_than_equal": ("ge", "at least"),
            "less_than": ("lt", "below"), "greater_than": ("gt", "above")}
@@ -40,6 +39,24 @@ def _is_nan(value: Any) -> bool:
         return False
 
 
+_OUTSIDE = {"less_than_equal": "is above the limit", "greater_than_equal": "is below the limit",
+            "less_than": "must be below", "greater_than": "must be above"}
+
+
+def bound_phrase(err: Any) -> str | None:
+    """What a value that failed one of pydantic's bound checks is, after the value itself: `is above the
+    limit 3.0`, or `is not a number (expected at most 3.0)` for a NaN; None for any other kind of error."""
+    kind = err["type"]
+    if kind not in _BOUNDS:
+        return None
+    key, expectation = _BOUNDS[kind]
+    limit = (err.get("ctx") or {}).get(key)
+    if _is_nan(err.get("input")):
+        # NaN compares false with everything, so "nan is above the limit" would be wrong and misleading.
+        return f"is not a number (expected {expectation} {limit})"
+    return f"{_OUTSIDE[kind]} {limit}"
+
+
 def _message(err: Any, model: type[BaseModel], what: str) -> str:
     kind = err["type"]
     field = str(err["loc"][0]) if err["loc"] else ""
@@ -53,18 +70,9 @@ def _message(err: Any, model: type[BaseModel], what: str) -> str:
         known = list(model.model_fields)
         listing = f" (known: {', '.join(known)})" if known else f" (this node takes no {what}s)"
         return f"unknown {what} {field!r}{did_you_mean(field, known)}{listing}"
-    if kind in _BOUNDS and _is_nan(value):
-        # NaN compares false with everything, so "nan is above the limit" would be wrong and misleading.
-        key, expectation = _BOUNDS[kind]
-        return f"{short_repr(value)} is not a number (expected {expectation} {ctx.get(key)})"
-    if kind == "less_than_equal":
-        return f"{short_repr(value)} is above the limit {ctx.get('le')}"
-    if kind == "greater_than_equal":
-        return f"{short_repr(value)} is below the limit {ctx.get('ge')}"
-    if kind == "less_than":
-        return f"{short_repr(value)} must be below {ctx.get('lt')}"
-    if kind == "greater_than":
-        return f"{short_repr(value)} must be above {ctx.get('gt')}"
+    bound = bound_phrase(err)
+    if bound is not None:
+        return f"{short_repr(value)} {bound}"
     if kind == "literal_error":
         expected = str(ctx.get("expected", ""))
         options = [part.strip().strip("'") for part in expected.replace(" or ", ",").split(",") if part.strip()]
