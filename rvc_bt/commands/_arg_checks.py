@@ -44,8 +44,7 @@ def _nearest_existing(path: Path) -> Path:
 def _probe_writable(flag: str, path: Path, folder: Path) -> None:
     """Create and remove a temporary file in `folder`: the only test that holds for root and read-only mounts."""
     try:
-        with tempfile.TemporaryFile(dir=folder):
-            pass
+        tempfile.TemporaryFile(dir=folder).close()  # created, then gone (never linked, or unlinked at close)
     except OSError as exc:
         raise UsageError(f"{flag} {path}: cannot create files in {folder} ({exc.strerror or exc})") from None
 
