@@ -333,7 +333,7 @@ def test_realtime_frames_at_30_hz_and_stops_on_deadline_and_estop() -> None:
 def test_bench_sim_reports_the_median_factor_the_physics_only_factor_and_the_verdict() -> None:
     result = bench_sim_runs(seed=0, duration_s=1.0, repeats=2)
     run = result["runs"][0]
-    assert run["steps"] == 60 and run["frames"] >= 29 and run["render"]
+    assert run["steps"] == 60 and run["frames"] == 30 and run["render"]  # every frame of 1 s at 30 Hz received
     assert run["realtime_factor"] > 0 and run["frames_per_s"] > 0
     assert result["realtime_factor_runs"] == [r["realtime_factor"] for r in result["runs"]]
     assert result["realtime_factor"] == statistics.median(result["realtime_factor_runs"])

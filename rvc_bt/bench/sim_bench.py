@@ -65,6 +65,7 @@ class SimClient:
         self.session: zenoh.Session = open_session(TransportConfig(connect=tuple(connect), ns=ns))
         self._lock = threading.Lock()
         self._truth_arrived = threading.Condition(self._lock)
+        self._frame_arrived = threading.Condition(self._lock)
         self.truths: list[dict[str, Any]] = []
         self.frame_digests: list[str] = []
         self.frames: list[Frame] = []
@@ -96,6 +97,7 @@ class SimClient:
             self.last_frame = frame
             if self._keep_frames:
                 self.frames.append(frame)
+            self._frame_arrived.notify_all()
 
     def _on_truth(self, truth: JsonMessage) -> None:
         if truth.kind == "truth":
@@ -135,6 +137,12 @@ class SimClient:
         with self._truth_arrived:
             return self._truth_arrived.wait_for(
                 lambda: bool(self.truths) and int(self.truths[-1].get("step", -1)) >= step, timeout_s)
+
+    def wait_frame_seq(self, seq: int, timeout_s: float) -> bool:
+        """Block until frame `seq` (or a later one) has been received and counted; False on timeout."""
+        with self._frame_arrived:
+            return self._frame_arrived.wait_for(
+                lambda: self.last_frame is not None and self.last_frame.seq >= seq, timeout_s)
 
     def frame_for(self, state: RobotState, timeout_s: float = 10.0) -> Frame | None:
         """The frame of `state`'s step when one is due (waited for: the device publishes a step's frame
@@ -227,6 +235,8 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
     try:
         client = SimClient([endpoint], digest_frames=False)  # hashing 0.9 MB a frame would bench the client
         client.wait_ready()
+        if render:  # a fresh simulator's frame 0 follows its state 0: count from after it (`frames`: the run's)
+            client.wait_frame_seq(0, timeout_s=5.0)
         steps = max(1, round(duration_s / CONTROL_PERIOD_S))
         descent = [0.0, 0.0, -0.3e-3, 0.0, 0.0]
         hold = [0.0] * 5
@@ -234,6 +244,8 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
         sim_cpu_before, own_cpu_before = process_cpu_s(proc.pid), time.process_time()
         start = time.perf_counter()
         client.run_script(lambda seq: descent if seq < steps // 2 else hold, steps)
+        if render:  # the last step's frame follows its state on the wire: the run ends when it is in
+            client.wait_frame_seq(int(client.truths[-1]["frame_seq"]), timeout_s=5.0)
         wall = time.perf_counter() - start
         sim_cpu_after, own_cpu_after = process_cpu_s(proc.pid), time.process_time()
         frames = client.frame_count - frames_before
