@@ -48,8 +48,11 @@ def nothing_starts(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[str]]:
     import rvc_bt.bench.sim_bench
     import rvc_bt.bench.soak
     import rvc_bt.bench.trials
+    import rvc_bt.datasets.puncture
+    import rvc_bt.evaluation.contact_eval
     import rvc_bt.evaluation.tip_eval
     import rvc_bt.executive.session
+    import rvc_bt.puncture.training
     import rvc_bt.report.build
 
     started: list[str] = []
@@ -63,7 +66,11 @@ def nothing_starts(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[str]]:
     for module, name in ((rvc_bt.executive.session, "run_trial"), (rvc_bt.bench.mpc_bench, "bench_mpc"),
                          (rvc_bt.bench.sim_bench, "bench_sim_runs"), (rvc_bt.bench.trials, "bench_trials"),
                          (rvc_bt.bench.latency, "bench_latency"), (rvc_bt.bench.soak, "soak"),
-                         (rvc_bt.evaluation.tip_eval, "evaluate_tip"), (rvc_bt.report.build, "build_report")):
+                         (rvc_bt.evaluation.tip_eval, "evaluate_tip"), (rvc_bt.report.build, "build_report"),
+                         (rvc_bt.evaluation.contact_eval, "evaluate_contact"),
+                         (rvc_bt.evaluation.contact_eval, "lowering_runs"),
+                         (rvc_bt.datasets.puncture, "load_puncture_dataset"),
+                         (rvc_bt.puncture.training, "train_and_save")):
         monkeypatch.setattr(module, name, refuse(name))
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -70,6 +70,34 @@ def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, 
     assert nothing_starts == []
 
 
+@pytest.mark.parametrize(("argv", "words"), [
+    (["eval", "contact", "--gamma", "nan"], "--gamma nan"),
+    (["eval", "contact", "--gamma", "1.5"], "--gamma 1.5"),
+    (["calibrate-contact", "--within-um", "nan"], "--within-um nan"),
+    (["calibrate-contact", "--runs", "0"], "--runs 0"),
+    (["calibrate-contact", "--seed", "-3"], "--seed -3"),
+    (["calibrate-contact", "--json", "{folder}"], "is a folder"),
+    (["calibrate-contact", "--save", "{folder}"], "is a folder"),
+    (["train", "puncture", "--data", "{folder}", "--out", "w.pt", "--max-minutes", "nan"], "--max-minutes nan"),
+    (["train", "puncture", "--data", "{folder}", "--out", "w.pt", "--threads", "0"], "--threads 0"),
+    (["train", "puncture", "--data", "{folder}", "--out", "w.pt", "--aux-weight", "nan"], "--aux-weight"),
+    (["train", "puncture", "--data", "{folder}", "--out", "{folder}/x.pt/y.pt", "--json", "j.json"],
+     "x.pt is not a folder"),
+    (["train", "puncture", "--data", "{folder}", "--out", "w.pt", "--json", "{folder}"], "is a folder"),
+], ids=["eval-gamma-nan", "eval-gamma-above-1", "calibrate-contact-within-nan", "calibrate-contact-runs",
+        "calibrate-contact-seed", "calibrate-contact-json-folder", "calibrate-contact-save-folder",
+        "train-minutes-nan", "train-threads", "train-aux-nan", "train-out-unwritable", "train-json-folder"])
+def test_eval_calibrate_contact_and_train_refuse_bad_values_before_working(
+        argv: list[str], words: str, nothing_starts: list[str], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "x.pt").write_text("a file where a folder is needed")
+    argv = [a.replace("{folder}", str(tmp_path)) for a in argv]
+    err = _refused(argv, capsys)
+    assert words in err
+    assert nothing_starts == []
+
+
 def test_bench_mpc_refuses_no_procedures_when_called_directly() -> None:
     with pytest.raises(UsageError, match="procedures"):
         bench_mpc(procedures=0)

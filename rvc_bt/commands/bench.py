@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 
 from rvc_bt.commands._arg_checks import int_at_least, positive_finite, writable_file, writable_folder
 from rvc_bt.commands.sim import parse_motion
+from rvc_bt.summary_file import write_summary
 
 NAME = "bench"
 DEFAULT_TRIALS = 200
@@ -150,6 +150,5 @@ def run(args: argparse.Namespace) -> int:
         if not ok:
             print("bench latency: no frame→command latency was measured (no frame reached a tick)", file=sys.stderr)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+        write_summary("--json", args.json, summary)
     return 0 if ok else 1

@@ -12,7 +12,6 @@ against the camera's info (exit 2 with the reason if F is stale or mismatched).
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from rvc_bt.model.robot_model import RobotModel
 from rvc_bt.perception.calibration import CameraRobotCalibration
 from rvc_bt.perception.calibration_routine import CalibrationRoutine, CalibrationSettings
 from rvc_bt.skills.calibrate import CalibrateParams
+from rvc_bt.summary_file import write_summary
 from rvc_bt.transport.codec import CameraInfo
 from rvc_bt.transport.frame_timing import frame_due
 from rvc_bt.transport.session import TransportConfig
@@ -144,6 +144,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"calibration failed: {routine.progress.message}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+        write_summary("--json", args.json, summary)
     return 0 if routine.result is not None and routine.result.residual_px <= params.max_residual_px else 1

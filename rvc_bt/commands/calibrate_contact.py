@@ -9,10 +9,10 @@ them; exit 0 when one γ separates every run, 1 when none does (γ is then set t
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from rvc_bt.errors import UsageError
+from rvc_bt.commands._arg_checks import int_at_least, positive_finite, writable_file
+from rvc_bt.summary_file import write_summary
 
 NAME = "calibrate-contact"
 HELP = "choose the NCC contact threshold gamma from recorded (or generated) lowering runs"
@@ -32,8 +32,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rvc_bt.evaluation.gamma_choice import ContactTrace, choose_gamma, load_traces, save_traces
 
-    if args.runs < 1 or args.within_um <= 0:
-        raise UsageError(f"--runs {args.runs} / --within-um {args.within_um}: expected >= 1 and > 0")
+    int_at_least("--runs", args.runs, 1)
+    int_at_least("--seed", args.seed, 0)  # the simulator's eye generator takes non-negative seeds only
+    positive_finite("--within-um", args.within_um)
+    for flag, path in (("--save", args.save), ("--json", args.json)):
+        if path is not None:  # before the runs: a path that fails after them would lose what they measured
+            writable_file(flag, path)
     traces: list[ContactTrace] = []
     if args.recordings:
         for path in args.recordings:
@@ -52,6 +56,5 @@ def run(args: argparse.Namespace) -> int:
           f"{choice.post_contact_floor:.4f}, margin {choice.margin:+.4f}"
           + ("" if choice.separates else " — NO γ separates pre- from post-contact on these runs"))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(choice.as_dict(), indent=2) + "\n")
+        write_summary("--json", args.json, choice.as_dict())
     return 0 if choice.separates else 1

@@ -11,12 +11,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 from rvc_bt.commands._arg_checks import int_at_least, writable_file
 from rvc_bt.errors import NotAvailableError, UsageError
+from rvc_bt.summary_file import write_summary
 
 NAME = "eval"
 HELP = "evaluate perception on simulated procedures: tip localization, contact detection, puncture"
@@ -65,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
         from rvc_bt.evaluation.contact_eval import LOWER_SPEED_M_S, evaluate_contact
         from rvc_bt.perception.contact_ncc import NccSettings
 
+        if args.gamma is not None and not 0.0 < args.gamma < 1.0:  # NaN included
+            raise UsageError(f"--gamma {args.gamma}: expected a number between 0 and 1 (the relative NCC drop)")
         settings = NccSettings() if args.gamma is None else NccSettings(gamma=args.gamma)
         speed = LOWER_SPEED_M_S if args.speed_mm_s is None else args.speed_mm_s * 1e-3
         if not 0 < speed <= 1e-3:
@@ -83,8 +85,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"eval puncture: {json.dumps({k: v for k, v in summary.items() if k != 'per_run'})}")
         ok = bool(summary.get("ok", True))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n")
+        write_summary("--json", args.json, summary)
     return 0 if ok else 1
 
 
@@ -98,14 +99,3 @@ def _evaluate_puncture(args: argparse.Namespace, connect: tuple[str, ...]) -> di
                                 ) from None
     result: dict[str, Any] = evaluate(args.runs, args.seed, connect=connect)
     return result
-
-
-def _finite(value: Any) -> Any:
-    """The summary with NaN/inf replaced by None, so the file is strict JSON."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.errors import UsageError
 from rvc_bt.evaluation.trial_summary import trial_summary
 from rvc_bt.executive import interrupt
+from rvc_bt.summary_file import write_summary
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments
 
 NAME = "run"
@@ -117,8 +117,7 @@ def run(args: argparse.Namespace) -> int:
             console.close()
     _print(summary)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+        write_summary("--json", args.json, summary)
     return 0 if summary["outcome"] == "success" else 1
 
 

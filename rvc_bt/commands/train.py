@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
 from pathlib import Path
 
+from rvc_bt.commands._arg_checks import int_at_least, positive_finite, writable_file
 from rvc_bt.errors import UsageError
+from rvc_bt.summary_file import write_summary
 
 NAME = "train"
 HELP = "train a perception model (puncture CNN) on a generated dataset"
@@ -32,8 +34,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out.suffix != ".pt":
         raise UsageError(f"train puncture: --out must be a .pt file, got {args.out}")
-    if args.aux_weight < 0:
-        raise UsageError(f"train puncture: --aux-weight must be >= 0, got {args.aux_weight}")
+    if not args.aux_weight >= 0 or not math.isfinite(args.aux_weight):
+        raise UsageError(f"train puncture: --aux-weight must be a finite number >= 0, got {args.aux_weight}")
+    positive_finite("--max-minutes", args.max_minutes)
+    int_at_least("--threads", args.threads, 1)
+    # checked before the data is read: an output that fails after the training would lose its summary
+    writable_file("--out", args.out)
+    if args.json:
+        writable_file("--json", args.json)
     data = load_puncture_dataset(args.data)
     validation = load_puncture_dataset(args.val) if args.val else None
     kwargs = {"seed": args.seed, "max_minutes": args.max_minutes, "aux_weight": args.aux_weight,
@@ -51,6 +59,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"held-out: AUC {v['roc_auc']:.4f}, missed {v['missed']}/{v['punctured_clips']}, "
               f"false alarms {v['false_alarms']}/{v['clips']}, delay median {v['delay_frames']['median']} frames")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+        write_summary("--json", args.json, summary)
     return 0

@@ -39,6 +39,7 @@ from rvc_bt.recording.schemas import (
     pose_in_frame,
     schema_bytes,
 )
+from rvc_bt.summary_file import strict_json
 from rvc_bt.transport.codec import PREFIX_BYTES, Frame, JsonMessage, RobotCommand, RobotState, decode
 from rvc_bt.transport.keys import Keys
 
@@ -233,7 +234,7 @@ class TrialRecorder:
         try:
             text = json.dumps(data, separators=(",", ":"), allow_nan=False, default=_json_default)
         except ValueError:  # NaN/inf somewhere: JSON has no such numbers, Foxglove would reject the message
-            text = json.dumps(_finite(data), separators=(",", ":"), allow_nan=False, default=_json_default)
+            text = json.dumps(strict_json(data), separators=(",", ":"), allow_nan=False, default=_json_default)
         payload = text.encode()
         self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=payload,
                                  publish_time=log_time_ns)
@@ -313,17 +314,6 @@ def _truth_messages(data: dict[str, Any]) -> list[tuple[str, int, dict[str, Any]
 def _event_message(kind: str, stamp_s: float, source: str,
                    detail: dict[str, Any] | None) -> tuple[str, int, dict[str, Any]]:
     return "/rvc/events", _ns(stamp_s), {"stamp_s": stamp_s, "type": kind, "source": source, "detail": detail or {}}
-
-
-def _finite(value: Any) -> Any:
-    """A copy of JSON-like data with NaN/inf replaced by None."""
-    if isinstance(value, float):
-        return value if np.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _json_default(value: Any) -> Any:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +9,7 @@ from rvc_bt.recording.reader import read_recording
 from rvc_bt.report.compare import comparison, trial_numbers
 from rvc_bt.report.figures import scores_figure, trial_figure
 from rvc_bt.report.series import TrialSeries, trial_series
+from rvc_bt.summary_file import write_summary
 
 
 def build_report(recordings: list[Path], out_dir: Path) -> dict[str, Any]:
@@ -34,7 +34,7 @@ def build_report(recordings: list[Path], out_dir: Path) -> dict[str, Any]:
     else:
         summary["trials"] = [trial_numbers(s) for s in series]
     summary["files"] = files
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_summary("--out", out_dir / "summary.json", summary)
     return summary
 
 
