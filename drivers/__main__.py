@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -73,7 +74,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_flags(args: argparse.Namespace) -> None:
+    """Refuse flag values the drivers would take wrongly (NaN as "no limit", 0 as quality) before a session
+    opens; the device configs check the rest (px/mm, fps, size, speed)."""
+    if args.jpeg_quality is not None and not 1 <= args.jpeg_quality <= 100:
+        raise UsageError(f"--jpeg-quality {args.jpeg_quality}: expected an integer in 1..100")
+    positive = [("--max-rate-hz", getattr(args, "max_rate_hz", None)),
+                ("--reconnect-max-s", getattr(args, "reconnect_max_s", None))]
+    for flag, value in positive:
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise UsageError(f"{flag} {value}: expected a finite number above 0")
+    wait_s = getattr(args, "wait_subscriber_s", None)
+    if wait_s is not None and not (math.isfinite(wait_s) and wait_s >= 0):
+        raise UsageError(f"--wait-subscriber-s {wait_s}: expected a finite number of seconds >= 0")
+    attempts = getattr(args, "reconnect_attempts", None)
+    if attempts is not None and attempts < 0:
+        raise UsageError(f"--reconnect-attempts {attempts}: expected an integer >= 0")
+
+
 def _run(args: argparse.Namespace, stop: threading.Event) -> int:
+    _check_flags(args)
     px_per_mm = load_px_per_mm(args.px_per_mm, args.calibration)
     transport = TransportConfig.from_args(args)
     keys = Keys(transport.ns)

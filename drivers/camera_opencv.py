@@ -123,7 +123,7 @@ def parse_source(text: str) -> int | str:
 def load_px_per_mm(px_per_mm: float | None, calibration: Path | None) -> float:
     """px/mm from exactly one of a flag or a JSON calibration file `{"px_per_mm": 136.33}`."""
     if (px_per_mm is None) == (calibration is None):
-        raise UsageError("camera: give exactly one of --px-per-mm or --calibration FILE")
+        raise UsageError("give exactly one of --px-per-mm or --calibration FILE (the image scale)")
     if px_per_mm is not None:
         return px_per_mm
     assert calibration is not None

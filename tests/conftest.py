@@ -70,6 +70,7 @@ def nothing_starts(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[str]]:
                          (rvc_bt.evaluation.contact_eval, "evaluate_contact"),
                          (rvc_bt.evaluation.contact_eval, "lowering_runs"),
                          (rvc_bt.datasets.puncture, "load_puncture_dataset"),
+                         (rvc_bt.datasets.puncture, "generate_puncture_dataset"),
                          (rvc_bt.puncture.training, "train_and_save")):
         monkeypatch.setattr(module, name, refuse(name))
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}

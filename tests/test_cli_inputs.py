@@ -1,4 +1,5 @@
-"""Bad flag values of `run`, `bench` and `eval` are refused (exit 2, the flag named) before anything starts;
+"""Bad flag values of `run`, `bench`, `eval`, `calibrate-contact`, `train`, `dataset` and `watch` are refused
+(exit 2, the flag named) before anything starts;
 `bench latency` judges its p99s against README's targets; `eval puncture` honours `--connect`."""
 
 from __future__ import annotations
@@ -84,10 +85,15 @@ def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, 
     (["train", "puncture", "--data", "{folder}", "--out", "{folder}/x.pt/y.pt", "--json", "j.json"],
      "x.pt is not a folder"),
     (["train", "puncture", "--data", "{folder}", "--out", "w.pt", "--json", "{folder}"], "is a folder"),
+    (["watch", "--timeout", "nan"], "--timeout nan"),
+    (["watch", "--timeout", "-1"], "--timeout -1"),
+    (["dataset", "puncture", "--out", "{folder}/x.pt"], "is not a folder"),
+    (["dataset", "puncture", "--out", "{folder}/d", "--seed", "-1"], "--seed -1"),
 ], ids=["eval-gamma-nan", "eval-gamma-above-1", "calibrate-contact-within-nan", "calibrate-contact-runs",
         "calibrate-contact-seed", "calibrate-contact-json-folder", "calibrate-contact-save-folder",
-        "train-minutes-nan", "train-threads", "train-aux-nan", "train-out-unwritable", "train-json-folder"])
-def test_eval_calibrate_contact_and_train_refuse_bad_values_before_working(
+        "train-minutes-nan", "train-threads", "train-aux-nan", "train-out-unwritable", "train-json-folder",
+        "watch-timeout-nan", "watch-timeout-negative", "dataset-out-file", "dataset-seed"])
+def test_other_commands_refuse_bad_values_before_working(
         argv: list[str], words: str, nothing_starts: list[str], tmp_path: Path,
         capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)

@@ -189,6 +189,11 @@ def test_foreign_requests_cannot_set_a_goal(attached, headers: dict[str, str], w
     assert console.state.status()["goal_sent"] is None
 
 
+def test_the_consoles_estop_and_goal_puts_are_never_dropped(attached) -> None:
+    console, _peer, _keys = attached
+    assert console.bridge._estops.never_drops and console.bridge._goals.never_drops
+
+
 def test_estop_abort_and_reset_reach_the_bus(attached) -> None:
     console, peer, keys = attached
     got: list[EStop] = []

@@ -7,6 +7,7 @@ received frame says which file frame it was.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import time
 from collections.abc import Iterator
@@ -199,6 +200,38 @@ def test_driver_usage_errors_exit_2(tmp_path: Path) -> None:
     proc = subprocess.run([*_python_m(), "replay", str(tmp_path / "x.avi"), "--px-per-mm", "1"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "x.avi" in proc.stderr
+
+
+@pytest.mark.parametrize(("argv", "words"), [
+    (["replay", "{video}", "--px-per-mm", "100", "--jpeg-quality", "0"], "--jpeg-quality 0"),
+    (["replay", "{video}", "--px-per-mm", "100", "--wait-subscriber-s", "nan"], "--wait-subscriber-s nan"),
+    (["replay", "{video}", "--px-per-mm", "100", "--wait-subscriber-s", "-1"], "--wait-subscriber-s -1"),
+    (["replay", "{video}"], "exactly one of --px-per-mm or --calibration"),
+    (["camera", "--source", "{video}", "--px-per-mm", "100", "--max-rate-hz", "nan"], "--max-rate-hz nan"),
+    (["camera", "--source", "{video}", "--px-per-mm", "100", "--reconnect-max-s", "0"], "--reconnect-max-s 0"),
+    (["camera", "--source", "{video}", "--px-per-mm", "100", "--reconnect-attempts", "-2"],
+     "--reconnect-attempts -2"),
+    (["camera", "--source", "{video}", "--px-per-mm", "100", "--jpeg-quality", "101"], "--jpeg-quality 101"),
+], ids=["replay-jpeg-0", "replay-wait-nan", "replay-wait-negative", "replay-no-scale", "camera-rate-nan",
+        "camera-backoff-0", "camera-attempts-negative", "camera-jpeg-101"])
+def test_driver_flags_are_refused_before_a_session_opens(argv: list[str], words: str, video: Path,
+                                                        monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    import drivers.__main__ as entry
+
+    def no_session(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("a session was opened although a flag was bad")
+
+    monkeypatch.setattr(entry, "open_session", no_session)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        code = entry.main([a.replace("{video}", str(video)) for a in argv])
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert words in err and "camera:" not in err.split("error:", 1)[1], err
 
 
 def _python_m() -> list[str]:

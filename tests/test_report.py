@@ -84,3 +84,18 @@ def test_report_of_a_missing_recording_is_bad_input(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "report", str(tmp_path / "nope.mcap"), "--out",
                            str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "nope.mcap" in proc.stderr
+
+
+@pytest.mark.parametrize(("flags", "words"), [
+    (["--speed", "nan"], "--speed nan"),
+    (["--speed", "0"], "--speed 0"),
+    (["--step", "nan"], "--step nan"),
+    (["--step", "1e-9"], "would print the tree"),
+    (["--at", "nan"], "--at nan"),
+], ids=["speed-nan", "speed-zero", "step-nan", "step-tiny", "at-nan"])
+def test_replay_refuses_bad_times_and_speeds(recorded: tuple[Path, dict], flags: list[str], words: str) -> None:
+    path, _ = recorded
+    proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "replay", str(path), *flags], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert words in proc.stderr and "Traceback" not in proc.stderr

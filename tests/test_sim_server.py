@@ -345,6 +345,10 @@ def test_bench_sim_reports_the_median_factor_the_physics_only_factor_and_the_ver
     assert all(r["simulator_cpu_share"] is not None and r["simulator_cpu_share"] > 0.05 for r in result["runs"])
     assert result["simulator_cpu_share"] == statistics.median(r["simulator_cpu_share"] for r in result["runs"])
     assert result["client_cpu_share"] > 0
+    # The whole machine was at least as busy as the simulator alone; steal is a share of CPU time.
+    assert all(r["host_busy_cores"] >= 0.8 * r["simulator_cpu_share"] for r in result["runs"])
+    assert all(0.0 <= r["host_steal_share"] <= 1.0 and r["other_processes_cpu_share"] >= 0.0 for r in result["runs"])
+    assert result["host_steal_share"] == statistics.median(r["host_steal_share"] for r in result["runs"])
     for when in ("before", "after"):
         reference = result["host_reference"][when]
         assert reference["python_loop_ms"] > 0 and reference["opencv_frame_pass_ms"] > 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -52,3 +53,37 @@ def host_reference() -> dict[str, Any]:
     opencv_ms = statistics.median(_opencv_pass_ms(frame, noise, out) for _ in range(REPEATS)) / OPENCV_PASSES
     return {"python_loop_ms": round(python_ms, 2), "opencv_frame_pass_ms": round(opencv_ms, 4),
             "python_loop_iterations": PYTHON_LOOP_ITERATIONS, "frame_shape": list(FRAME_SHAPE)}
+
+
+@dataclass(frozen=True)
+class HostTicks:
+    """The whole machine's CPU time so far from /proc/stat's `cpu` line, in clock ticks (all cores)."""
+
+    total: int  # every column: user, nice, system, idle, iowait, irq, softirq, steal
+    idle: int  # idle + iowait
+    steal: int  # time the hypervisor ran something else while this VM wanted the CPU
+
+    @classmethod
+    def read(cls) -> HostTicks | None:
+        """Now; None where /proc/stat is missing or unreadable (not Linux)."""
+        try:
+            with open("/proc/stat", encoding="ascii") as fh:
+                first = fh.readline().split()
+        except OSError:
+            return None
+        if len(first) < 9 or first[0] != "cpu":
+            return None
+        values = [int(v) for v in first[1:9]]
+        return cls(total=sum(values), idle=values[3] + values[4], steal=values[7])
+
+
+def host_shares(before: HostTicks | None, after: HostTicks | None, ticks_per_s: float,
+                wall_s: float) -> dict[str, float | None]:
+    """Between two readings: `steal_share`, the part of all CPU time the hypervisor took (a shared host
+    busy with other machines), and `busy_cores`, the cores this machine's own processes kept busy."""
+    if before is None or after is None or after.total <= before.total or wall_s <= 0:
+        return {"steal_share": None, "busy_cores": None}
+    total = after.total - before.total
+    steal = after.steal - before.steal
+    busy = total - (after.idle - before.idle) - steal
+    return {"steal_share": steal / total, "busy_cores": busy / ticks_per_s / wall_s}

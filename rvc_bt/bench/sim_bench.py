@@ -19,7 +19,7 @@ from typing import Any
 
 import zenoh
 
-from rvc_bt.bench.host_speed import host_reference
+from rvc_bt.bench.host_speed import HostTicks, host_reference, host_shares
 from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
 from rvc_bt.errors import DeviceError, UsageError
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
@@ -242,19 +242,26 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
         hold = [0.0] * 5
         frames_before = client.frame_count
         sim_cpu_before, own_cpu_before = process_cpu_s(proc.pid), time.process_time()
+        host_before = HostTicks.read()
         start = time.perf_counter()
         client.run_script(lambda seq: descent if seq < steps // 2 else hold, steps)
         if render:  # the last step's frame follows its state on the wire: the run ends when it is in
             client.wait_frame_seq(int(client.truths[-1]["frame_seq"]), timeout_s=5.0)
         wall = time.perf_counter() - start
         sim_cpu_after, own_cpu_after = process_cpu_s(proc.pid), time.process_time()
+        host = host_shares(host_before, HostTicks.read(), _CLOCK_TICKS_PER_S, wall)
         frames = client.frame_count - frames_before
         sim_s = steps * CONTROL_PERIOD_S
         sim_cpu = None if sim_cpu_before is None or sim_cpu_after is None else sim_cpu_after - sim_cpu_before
+        client_share = (own_cpu_after - own_cpu_before) / wall
+        busy = host["busy_cores"]
+        # what the rest of the machine kept busy meanwhile: a bench beside a test suite measures the suite too
+        others = None if busy is None or sim_cpu is None else max(0.0, busy - sim_cpu / wall - client_share)
         return {"realtime_factor": sim_s / wall, "frames_per_s": frames / wall, "steps": steps,
                 "frames": frames, "sim_s": sim_s, "wall_s": wall, "seed": seed, "render": render,
                 "simulator_cpu_share": None if sim_cpu is None else sim_cpu / wall,
-                "client_cpu_share": (own_cpu_after - own_cpu_before) / wall}
+                "client_cpu_share": client_share, "other_processes_cpu_share": others,
+                "host_steal_share": host["steal_share"], "host_busy_cores": busy}
     finally:
         if client is not None:
             client.close()
@@ -301,7 +308,25 @@ def bench_sim_runs(seed: int, duration_s: float, repeats: int = 3) -> dict[str, 
             "repeats": repeats, "runs": runs, "physics_only_run": physics,
             "simulator_cpu_share": _median_or_none(r["simulator_cpu_share"] for r in runs),
             "client_cpu_share": statistics.median(r["client_cpu_share"] for r in runs),
+            "host_steal_share": _median_or_none(r["host_steal_share"] for r in runs),
+            "host_busy_cores": _median_or_none(r["host_busy_cores"] for r in runs),
+            "other_processes_cpu_share": _median_or_none(r["other_processes_cpu_share"] for r in runs),
             "host_reference": {"before": host_before, "after": host_after}}
+
+
+OTHERS_NOTE_CORES = 0.25  # other processes above this share of a core: the factor measures a shared machine
+STEAL_NOTE_SHARE = 0.05  # hypervisor steal above this share of CPU time: the same, one level down
+
+
+def shared_machine_notes(other_cores: float | None, steal_share: float | None) -> list[str]:
+    """What to tell the reader when the runs shared the machine (with other processes, or the VM's host)."""
+    notes = []
+    if other_cores is not None and other_cores > OTHERS_NOTE_CORES:
+        notes.append(f"other processes kept {other_cores:.2f} of a core busy during the runs: this factor "
+                     f"measures a shared machine (run it with nothing else running to measure the simulator)")
+    if steal_share is not None and steal_share > STEAL_NOTE_SHARE:
+        notes.append(f"the hypervisor took {100 * steal_share:.0f} % of the CPU time for other machines")
+    return notes
 
 
 def _median_or_none(values: Iterable[float | None]) -> float | None:

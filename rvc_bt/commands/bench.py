@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  RCM error max      {summary['rcm_error_max_um']:.2f} µm   statuses {summary['statuses']}")
         ok = summary["rcm_error_max_um"] <= 10.0 and set(summary["statuses"]) == {"solved"}
     elif args.which == "sim":
-        from rvc_bt.bench.sim_bench import bench_sim_runs
+        from rvc_bt.bench.sim_bench import bench_sim_runs, shared_machine_notes
 
         summary = bench_sim_runs(seed=args.seed, duration_s=args.duration, repeats=args.repeat)
         runs = ", ".join(f"{f:.1f}" for f in summary["realtime_factor_runs"])
@@ -108,13 +108,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"  physics only       realtime factor {summary['physics_only_realtime_factor']:.1f} "
               f"(rendering takes {100 * summary['render_share_of_wall']:.0f} % of the wall time)")
         sim_cpu = summary["simulator_cpu_share"]
+        others, steal = summary["other_processes_cpu_share"], summary["host_steal_share"]
         print(f"  CPU (cores busy)   simulator {'n/a' if sim_cpu is None else f'{sim_cpu:.2f}'}, "
-              f"bench client {summary['client_cpu_share']:.2f}, of {os.cpu_count()}")
+              f"bench client {summary['client_cpu_share']:.2f}, "
+              f"other processes {'n/a' if others is None else f'{others:.2f}'}, of {os.cpu_count()}; "
+              f"hypervisor steal {'n/a' if steal is None else f'{100 * steal:.1f} %'} of CPU time")
         host = summary["host_reference"]
         print("  host reference     " + "; ".join(
             f"{when}: Python loop {ref['python_loop_ms']:.1f} ms, OpenCV frame pass "
             f"{ref['opencv_frame_pass_ms']:.3f} ms" for when, ref in host.items())
             + " (lower is faster; compare between runs and hosts)")
+        for line in shared_machine_notes(others, steal):
+            print(f"  note: {line}")
         ok = True  # a measurement: the verdict is printed and in the JSON (a busy host swings it)
     elif args.which == "trials":
         from rvc_bt.bench.trials import bench_trials, trials_ok, trials_table

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rvc_bt.commands._arg_checks import int_at_least, writable_folder
+
 NAME = "dataset"
 HELP = "generate training data from the simulator (puncture clips)"
 
@@ -21,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rvc_bt.datasets.puncture import generate_puncture_dataset
 
+    int_at_least("--seed", args.seed, 0)  # eye seeds 1e6 + 1e4·seed + i: the simulator takes them >= 0
+    writable_folder("--out", args.out)  # before the clips are rendered (minutes), not after
     manifest = generate_puncture_dataset(args.out, seed=args.seed, clips=args.clips, crop_px=args.crop_px,
                                          progress=not args.no_progress)
     counts = manifest["counts"]

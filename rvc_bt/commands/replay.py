@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import math
 import threading
 from pathlib import Path
 
+from rvc_bt.commands._arg_checks import positive_finite
 from rvc_bt.errors import UsageError
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments
 
 NAME = "replay"
+MAX_STEP_PRINTS = 100_000  # --step prints the tree this many times at most (a typo such as 1e-9 would never end)
 HELP = "step through a recorded trial (tree at any time) or republish its frames, states and snapshots"
 
 
@@ -28,16 +31,21 @@ def run(args: argparse.Namespace) -> int:
     from rvc_bt.transport.keys import Keys
     from rvc_bt.transport.session import open_session
 
-    if args.speed <= 0:
-        raise UsageError(f"replay: --speed must be > 0, got {args.speed}")
-    if args.step is not None and args.step <= 0:
-        raise UsageError(f"replay: --step must be > 0, got {args.step}")
+    positive_finite("--speed", args.speed)
+    if args.step is not None:
+        positive_finite("--step", args.step)
+    for t in args.at:
+        if not math.isfinite(t):
+            raise UsageError(f"--at {t}: expected a finite time in seconds")
     rec = read_recording(args.recording)
     if not rec.complete:
         print(f"note: {args.recording} was cut short; replaying up to its last flushed data")
     times = list(args.at)
     if args.step is not None:
         n = int(rec.duration_s / args.step) + 1
+        if n > MAX_STEP_PRINTS:
+            raise UsageError(f"--step {args.step}: would print the tree {n} times over the {rec.duration_s:.1f} s "
+                             f"trial (at most {MAX_STEP_PRINTS}); choose a larger step")
         times += [i * args.step for i in range(n)]
     if times:
         for t in sorted(times):

@@ -7,11 +7,13 @@ replaces the old one, so it keeps working across restarts. Ctrl-C quits.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 import time
 from typing import Any
 
+from rvc_bt.errors import UsageError
 from rvc_bt.executive.snapshot_view import render_snapshot
 from rvc_bt.transport.bus import TypedSubscriber
 from rvc_bt.transport.codec import JsonMessage
@@ -38,6 +40,8 @@ def _render(snapshot: Any, colour: bool) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.timeout) and args.timeout >= 0):  # NaN or a negative time read as "never"
+        raise UsageError(f"--timeout {args.timeout}: expected a finite number of seconds >= 0 (0: never)")
     config = TransportConfig.from_args(args)
     session = open_session(config)
     arrived = threading.Event()

@@ -39,8 +39,10 @@ class ConsoleBridge:
                 TypedSubscriber(self.session, self.keys.robot_state, RobotState, state.on_robot_state),
                 TypedSubscriber(self.session, self.keys.estop, EStop, state.on_estop),
             ]
-            self._goals = TypedPublisher(self.session, self.keys.ui_goal, express=True)
-            self._estops = TypedPublisher(self.session, self.keys.estop, express=True)
+            # Never dropped: Zenoh may drop a default-congestion put that finds no free batch in the transmit
+            # queue (a loaded machine); an E-STOP or Abort press, or a clicked goal, must not be lost.
+            self._goals = TypedPublisher(self.session, self.keys.ui_goal, express=True, reliable_delivery=True)
+            self._estops = TypedPublisher(self.session, self.keys.estop, express=True, reliable_delivery=True)
         except Exception:
             self.session.close()
             raise

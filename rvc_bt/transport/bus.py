@@ -193,6 +193,11 @@ class TypedPublisher:
             raise DeviceError(f"publisher on {self.key!r}: put failed: {exc}") from exc
         self.published += 1
 
+    @property
+    def never_drops(self) -> bool:
+        """Whether a put waits for room rather than drop the message (`reliable_delivery`)."""
+        return bool(self._pub.congestion_control == zenoh.CongestionControl.BLOCK)
+
     def has_subscribers(self) -> bool:
         """Whether any subscriber matching this key is known to Zenoh right now."""
         status = self._pub.matching_status
