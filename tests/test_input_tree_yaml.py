@@ -1,5 +1,6 @@
 """Hostile tree YAML: an alias inside its own anchor (a cycle) and nesting past `MAX_DEPTH` are reported as
-problems at FILE:LINE:COL by `parse_text`, `check_tree` and `rvc-bt validate` — never a RecursionError."""
+problems at FILE:LINE:COL by `parse_text`, `check_tree` and `rvc-bt validate` — never a RecursionError.
+Odd inputs say what they are in YAML's words: a file that is a list, a folder, a broken included file."""
 
 from __future__ import annotations
 
@@ -122,3 +123,53 @@ def test_aliases_that_multiply_are_refused_before_they_expand(tmp_path: Path) ->
     assert time.monotonic() - started < 5.0
     assert len(problems) == 1 and f"more than {MAX_NODES}" in str(problems[0]), problems
     assert str(problems[0]).startswith(f"{path}:")
+
+
+@pytest.mark.parametrize(("text", "got"), [
+    ("- a\n- b\n", "got a list of 2"), ("just text\n", "got the text 'just text'"), ("3\n", "got 3"),
+], ids=["list", "text", "number"])
+def test_a_file_that_is_not_a_mapping_says_what_it_is_in_yaml_words(tmp_path: Path, text: str, got: str) -> None:
+    tree = tmp_path / "top.yaml"
+    tree.write_text(text)
+    problems = [str(p) for p in check_tree(tree, registry=registry()).problems]
+    assert problems == [f"{tree}:1:1: the file must be a mapping with version and root, {got}"]
+
+
+def test_no_internal_type_name_leaks_into_a_message(tmp_path: Path) -> None:
+    tree = tmp_path / "shapes.yaml"
+    tree.write_text("version: 1\nroot:\n  sequence: s\n  memory: true\n  children: {skill: Move}\n")
+    text = "\n".join(str(p) for p in check_tree(tree, registry=registry()).problems)
+    assert "expected a list of nodes, got a mapping" in text
+    assert "YMap" not in text and "YList" not in text
+
+
+def test_including_a_folder_says_it_is_a_folder(tmp_path: Path) -> None:
+    (tmp_path / "parts").mkdir()
+    tree = tmp_path / "main.yaml"
+    tree.write_text("version: 1\nroot:\n  include: parts\n")
+    problems = [str(p) for p in check_tree(tree, registry=registry()).problems]
+    assert problems == [f"{tree}:3:12: root: include 'parts': is a folder (looked at {tmp_path / 'parts'}); "
+                        "expected a tree file, e.g. insert.yaml, relative to the including file"]
+
+
+def test_validating_a_folder_says_it_is_a_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", str(tmp_path)]) == 2
+    assert capsys.readouterr().out == f"{tmp_path}:1:1: is a folder, not a tree file (expected a YAML file)\n"
+
+
+def test_a_syntax_error_in_an_included_file_names_where_it_was_included(tmp_path: Path) -> None:
+    (tmp_path / "sub.yaml").write_text("version: 1\nroot:\n  skill: Move\n   params: [\n")
+    tree = tmp_path / "main.yaml"
+    tree.write_text("version: 1\nroot:\n  sequence: m\n  memory: true\n  children:\n    - include: sub.yaml\n")
+    problems = [str(p) for p in check_tree(tree, registry=registry()).problems]
+    assert problems == [f"{tmp_path / 'sub.yaml'}:4:10: YAML syntax error: mapping values are not allowed here "
+                        f"(included from {tree}:6:16 at root.children[0])"]
+
+
+def test_a_top_level_error_in_an_included_file_names_where_it_was_included(tmp_path: Path) -> None:
+    (tmp_path / "sub.yaml").write_text("root: {skill: Move}\n")
+    tree = tmp_path / "main.yaml"
+    tree.write_text("version: 1\nroot:\n  include: sub.yaml\n")
+    problems = [str(p) for p in check_tree(tree, registry=registry()).problems]
+    assert problems == [f"{tmp_path / 'sub.yaml'}:1:1: missing required key 'version' (expected version: 1) "
+                        f"(included from {tree}:3:12 at root)"]

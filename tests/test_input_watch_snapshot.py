@@ -137,3 +137,11 @@ def test_watch_over_zenoh_prints_a_malformed_snapshot_and_exits_0(capsys: pytest
         thread.join(timeout=5)
         session.close()
     assert expected in capsys.readouterr().out
+
+
+def test_watch_with_nothing_to_watch_says_so_and_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
+    from rvc_bt.cli import main
+
+    assert main(["watch", "--timeout", "0.5", "--plain"]) == 1
+    err = capsys.readouterr().err
+    assert "no tree snapshot on rvc/bt/snapshot within 0.5 s (no --connect endpoint given)" in err

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 
@@ -83,3 +84,39 @@ def test_a_resaved_good_file_still_loads_with_its_config_and_summary(tmp_path: P
     model, summary = load_weights(_write(tmp_path, lambda blob: None))
     assert model.config.as_dict() == shipped["config"]
     assert summary == shipped["summary"] and not model.training
+
+
+class _Gadget:
+    """Something a weights file has no business holding: unpickling it would call our code."""
+
+
+@pytest.mark.parametrize(("content", "words"), [
+    (b"not a torch file at all", "the file is corrupt or not a torch file"),
+    (None, "holds Python objects besides tensors and plain data"),
+], ids=["garbage", "pickled-object"])
+def test_an_unreadable_file_gets_one_line_without_torchs_unsafe_advice(tmp_path: Path, content: bytes | None,
+                                                                       words: str) -> None:
+    path = tmp_path / "weights.pt"
+    if content is None:
+        torch.save({"format": "x", "gadget": _Gadget()}, path)
+    else:
+        path.write_bytes(content)
+    with pytest.raises(PunctureWeightsError) as info:
+        load_weights(path)
+    message = str(info.value)
+    assert message.startswith(f"puncture weights {path}: cannot be read (") and words in message
+    assert "weights_only" not in message and "file an issue" not in message.lower() and "\n" not in message
+
+
+def test_a_corrupt_training_checkpoint_is_refused_naming_it(tmp_path: Path) -> None:
+    from rvc_bt.datasets.puncture import PunctureDataset
+    from rvc_bt.puncture.training import TrainConfig, train_model
+
+    checkpoint = tmp_path / "w.ckpt"
+    checkpoint.write_bytes(b"\x00garbage")
+    frames = 24  # one clip of blank 64 px crops: the checkpoint is read before any training step
+    data = PunctureDataset(crops=np.zeros((frames, 64, 64), np.uint8), labels=np.zeros(frames, np.uint8),
+                           clip_start=np.array([0, frames], np.int64), puncture_frame=np.array([-1], np.int64),
+                           kind=np.array([0], np.int64), eye_seed=np.array([1], np.int64), manifest={})
+    with pytest.raises(UsageError, match=r"checkpoint .*w\.ckpt: cannot resume from it .*delete it"):
+        train_model(data, TrainConfig(steps=1), checkpoint=checkpoint)

@@ -3,16 +3,26 @@ executive as `run_trial`'s attach hook will do it), and the figures' numbers aga
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
+import re
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
+import matplotlib.pyplot as plt
 import pytest
+from matplotlib.figure import Figure
+from matplotlib.transforms import Bbox
 
-from rvc_bt.recording import read_recording
-from rvc_bt.report.series import trial_series
+from rvc_bt.perception.contact_ncc import NccSettings
+from rvc_bt.puncture.detector import ConfirmationRule
+from rvc_bt.recording import Recording, read_recording
+from rvc_bt.report.figures import draw_scores, draw_trial
+from rvc_bt.report.series import Threshold, trial_series
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,3 +109,144 @@ def test_replay_refuses_bad_times_and_speeds(recorded: tuple[Path, dict], flags:
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert words in proc.stderr and "Traceback" not in proc.stderr
+
+
+def _with_entries(rec: Recording, change: Callable[[dict], None]) -> Recording:
+    """A copy of `rec` whose tree entries (on /rvc/bt/entries and in the snapshots) went through `change`."""
+    topics = copy.deepcopy(rec.topics)
+    for topic in ("/rvc/bt/entries", "/rvc/bt/snapshot"):
+        for _stamp, msg in topics.get(topic, []):
+            if "entries" in msg:
+                change(msg["entries"])
+    return dataclasses.replace(rec, topics=topics)
+
+
+def _legend_texts(fig: Figure) -> list[str]:
+    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+
+
+def test_scores_draw_the_gamma_the_trial_used(recorded: tuple[Path, dict]) -> None:
+    rec = read_recording(recorded[0])
+    assert any(m["entries"].get("ncc_gamma") is not None for m in rec.series("/rvc/bt/entries"))
+    s = trial_series(rec)
+    assert s.ncc_gamma == Threshold(NccSettings().gamma, "recording")
+    fig = draw_scores(s)
+    try:
+        assert f"γ = {NccSettings().gamma:g} (from the recording)" in _legend_texts(fig)
+        assert fig.axes[0].lines[1].get_ydata()[0] == NccSettings().gamma
+    finally:
+        plt.close(fig)
+
+
+def test_scores_draw_a_recorded_gamma_other_than_the_default(recorded: tuple[Path, dict]) -> None:
+    rec = _with_entries(read_recording(recorded[0]),
+                        lambda e: e.update(ncc_gamma=0.123) if "ncc_gamma" in e else None)
+    s = trial_series(rec)
+    assert s.ncc_gamma == Threshold(0.123, "recording")
+    fig = draw_scores(s)
+    try:
+        assert "γ = 0.123 (from the recording)" in _legend_texts(fig)
+    finally:
+        plt.close(fig)
+
+
+def test_scores_fall_back_to_the_detector_defaults_and_say_so(recorded: tuple[Path, dict]) -> None:
+    rec = _with_entries(read_recording(recorded[0]), lambda e: e.pop("ncc_gamma", None))
+    s = trial_series(rec)
+    assert s.ncc_gamma == Threshold(NccSettings().gamma, "detector default")
+    assert s.puncture_threshold == Threshold(ConfirmationRule().threshold, "detector default")
+    fig = draw_scores(s)
+    try:
+        texts = _legend_texts(fig)
+        assert f"γ = {NccSettings().gamma:g} (detector default; not in the recording)" in texts
+        assert f"threshold {ConfirmationRule().threshold:g} (detector default; not in the recording)" in texts
+    finally:
+        plt.close(fig)
+
+
+def _titles_and_labels(fig: Figure) -> list[tuple[int, str, Bbox]]:
+    """(panel, text, extent in pixels) of every panel's title and axis labels, the 3D z label included."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    out = []
+    for i, ax in enumerate(fig.axes):
+        texts = [ax.title, ax.xaxis.label, ax.yaxis.label] + ([ax.zaxis.label] if hasattr(ax, "zaxis") else [])
+        out += [(i, t.get_text(), t.get_window_extent(renderer)) for t in texts if t.get_visible() and t.get_text()]
+    return out
+
+
+def test_trial_figure_titles_and_labels_fit_and_stay_apart(recorded: tuple[Path, dict]) -> None:
+    fig = draw_trial(trial_series(read_recording(recorded[0])))
+    try:
+        texts = _titles_and_labels(fig)
+        width, height = fig.bbox.width, fig.bbox.height
+        cut = [text for _i, text, b in texts if b.x0 < 0 or b.y0 < 0 or b.x1 > width or b.y1 > height]
+        assert not cut, f"cut off at the figure's edge: {cut}"
+        gap_px = 3.0  # closer than this, labels of two panels read as one
+        touching = [(a, b) for k, (i, a, box_a) in enumerate(texts) for j, b, box_b in texts[k + 1:]
+                    if i != j and box_a.padded(gap_px).overlaps(box_b)]
+        assert not touching, f"labels of different panels overlap: {touching}"
+    finally:
+        plt.close(fig)
+
+
+def test_comparison_navigation_leaves_out_the_samples_after_the_tree(recorded: tuple[Path, dict]) -> None:
+    s = trial_series(read_recording(recorded[0]))
+    nav = s.navigation()
+    last_nav = int(nav.nonzero()[0][-1])
+    assert nav[: last_nav + 1].all() and not nav[last_nav + 1:].any()  # one stretch from the start
+    assert {s.phase[i] for i in nav.nonzero()[0]} <= {"", "navigate"}
+    assert s.phase[-1] == "" and not nav[-1]  # the tree had finished: no running skill, and not navigation
+
+
+_NUMBER = r"(?:-?\d+\.\d µm|—)"
+
+
+def test_report_prints_numbers_with_units(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+    path, _ = recorded
+    copy_path = tmp_path / "again.mcap"
+    copy_path.write_bytes(path.read_bytes())
+    proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "report", str(path), str(copy_path), "--out",
+                           str(tmp_path / "report")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    row = next(line for line in lines if line.startswith("seed5: "))
+    assert re.fullmatch(rf"seed5: XY error {_NUMBER}, contact overshoot {_NUMBER}, "
+                        rf"puncture overshoot {_NUMBER}, duration \d+\.\d s", row), row
+    stats = next(line for line in lines if line.strip().startswith("contact overshoot"))
+    assert re.fullmatch(rf"\s+contact overshoot\s+median {_NUMBER}, mean {_NUMBER}, max {_NUMBER} \(n=2\)",
+                        stats), stats
+    assert not re.search(r"\d\.\d{3,}", proc.stdout), proc.stdout  # no raw floats
+
+
+def test_report_of_a_cut_short_recording_prints_dashes_and_no_warnings(recorded: tuple[Path, dict],
+                                                                       tmp_path: Path) -> None:
+    data = recorded[0].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 10])  # still navigating: nothing to put in several legends
+    proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "report", str(cut), "--out", str(tmp_path / "r")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Warning" not in proc.stderr and "No artists" not in proc.stderr, proc.stderr[-2000:]
+    assert re.search(r"^cut: XY error —, contact overshoot —, puncture overshoot —, duration \d+\.\d s$",
+                     proc.stdout, re.M), proc.stdout
+    assert "cut short" in proc.stdout
+
+
+def test_replay_refuses_a_negative_time(recorded: tuple[Path, dict]) -> None:
+    proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "replay", str(recorded[0]), "--at", "-1"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "--at -1" in proc.stderr and "at or after 0" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_replay_past_the_end_says_it_shows_the_last_tree(recorded: tuple[Path, dict]) -> None:
+    path, _ = recorded
+    duration_s = read_recording(path).duration_s
+    proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "replay", str(path), "--at", "1", "--at", "1e6"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    inside, past = proc.stdout.split("--- t = 1000000.00 s ---")
+    note = f"(t is past the end of the recording, {duration_s:.1f} s: showing the last tree)"
+    assert note in past and "past the end" not in inside
+    assert "cannulation [Sequence] SUCCESS" in past or "cannulation [Sequence] FAILURE" in past

@@ -128,7 +128,8 @@ def test_ctrl_c_in_a_terminal_reaches_only_the_executive_so_the_abort_policy_can
             run.wait()
     summary = json.loads(out.read_text())
     assert summary["status"] == "interrupted", summary
-    assert "abort policy: completed" in summary["reason"], summary["reason"]
+    # completed by the retract itself: no fault and no fallback to the hold (the retract needs no insertion)
+    assert summary["reason"].endswith("abort policy: completed"), summary["reason"]
 
 
 def test_a_failed_tree_runs_its_abort_policy(tmp_path: Path) -> None:
@@ -139,7 +140,8 @@ def test_a_failed_tree_runs_its_abort_policy(tmp_path: Path) -> None:
     summary = json.loads(out.read_text())
     assert summary["status"] == "failure"
     assert "not aligned within 0.5 s" in summary["reason"]
-    assert "abort policy: completed" in summary["reason"]
+    assert summary["reason"].endswith("abort policy: completed"), summary["reason"]  # the retract, no fallback
+    assert "skill_fault" not in proc.stderr
 
 
 def test_grazing_contact_does_not_crash_the_simulator(tmp_path: Path) -> None:
@@ -171,3 +173,11 @@ def test_a_goal_off_every_vein_is_refused_before_anything_moves() -> None:
                           cwd=ROOT)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "not on a vein" in proc.stderr
+
+
+def test_a_trial_waiting_for_a_goal_says_how_to_give_one() -> None:
+    proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--goal", "console", "--max-duration",
+                               "1", "--no-record"), capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 1, proc.stdout + proc.stderr  # the time budget ran out while it waited
+    [line] = [json.loads(x) for x in proc.stderr.splitlines() if '"waiting_for_goal"' in x]
+    assert "rvc-bt console" in line["hint"] and "--goal U,V" in line["hint"] and line["key"] == "rvc/ui/goal"

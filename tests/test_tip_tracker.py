@@ -256,3 +256,38 @@ def test_constructing_a_tracker_loads_every_compiled_loop_a_tracking_frame_uses(
         needle = _needle_at(dx, dy, z)
         assert tracker.update(renderer.render(needle, k), TipPrior(_true_px(renderer, needle))).visible
     assert [len(k.signatures) for k in kernels] == before
+
+
+def test_a_crossing_found_at_the_search_start_stays_between_its_two_samples() -> None:
+    from rvc_bt.perception.tip_tracker import _half_crossing
+
+    height = np.full(81, 10.0, np.float32)  # body level 10: the threshold at half is 5
+    prior = 50
+    start = prior - 10
+    height[start - 1], height[start] = 4.0, 4.05  # already below where the search starts, nearly level
+    found = _half_crossing(height, prior, 0.5)
+    assert found is not None
+    index, level = found
+    assert level == 10.0
+    assert start - 1 <= index <= start  # the line through the two samples crosses 5 twenty samples later
+
+
+def test_a_still_defocused_needle_at_home_is_read_frame_after_frame_without_a_fault() -> None:
+    """Eye 3 with the needle parked at home, 1.5 mm up (an executive waiting for its goal): frames 31 and 129
+    once put the straight-strip crossing past the strip, and the bow follower indexed out of it. (Up there
+    the blur is too wide for sub-pixel work; accuracy is for the working band, tested above.)"""
+    from sim.server import SimRig
+
+    rig = SimRig(3)
+    needle = rig.robot.needle()
+    tip_px = np.asarray(rig.camera.project(needle.tip_m), float)
+    direction = tip_px - np.asarray(rig.camera.project(needle.elbow_m), float)
+    direction /= np.linalg.norm(direction)
+    prior = TipPrior((float(tip_px[0]), float(tip_px[1])), (float(direction[0]), float(direction[1])))
+    tracker = TipTracker()
+    seen = 0
+    for _ in range(135):
+        frame = rig.render_frame(0.0, 0.0)
+        assert frame is not None
+        seen += tracker.update(frame.image, prior).uv_px is not None
+    assert seen >= 100

@@ -1,4 +1,5 @@
-"""`rvc-bt validate`, `rvc-bt show` and `rvc-bt plugins` in-process, with the test plug-ins registered."""
+"""`rvc-bt validate`, `rvc-bt show` (the abort policy included) and `rvc-bt plugins` in-process, with the test
+plug-ins registered."""
 
 from __future__ import annotations
 
@@ -77,3 +78,45 @@ def test_plugins_json_lists_schemas(capsys: pytest.CaptureFixture[str]) -> None:
     flag = next(c for c in data["conditions"] if c["name"] == "Flag")
     assert flag["params"][0]["required"] is True and "default" not in flag["params"][0]
     assert data["broken"] == []
+
+
+WITH_ABORT = ("version: 1\nname: guarded\nroot:\n  sequence: main\n  memory: true\n  children:\n"
+              "    - {skill: Move, name: go}\n"
+              "abort:\n  selector: policy\n  memory: true\n  children:\n"
+              "    - {skill: Move, name: back, params: {speed_mm_s: 0.3}}\n    - {skill: Stay, name: still}\n")
+
+
+def test_show_draws_the_abort_policy_after_the_tree(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tree = tmp_path / "t.yaml"
+    tree.write_text(WITH_ABORT)
+    dot = tmp_path / "t.dot"
+    assert main(["show", str(tree), "--table", "--dot", str(dot)]) == 0
+    out = capsys.readouterr().out
+    heading = "abort policy (runs when the tree fails, times out or is interrupted):"
+    assert out.count(heading) == 2, out  # after the text tree, and after the table
+    tree_text, policy_text_and_table, policy_table = out.split(heading)
+    policy_text, tree_table = policy_text_and_table.strip().split("\n\n")
+    assert "{-} main" in tree_text and "--> go" in tree_text and "back" not in tree_text
+    assert policy_text.splitlines() == ["{o} policy", "    --> back", "    --> still"]
+    assert [line.split()[0] for line in tree_table.splitlines()] == ["main", "go"]
+    policy_rows = policy_table.strip().splitlines()[:-1]  # the last line is "wrote t.dot"
+    assert [line.split()[0] for line in policy_rows] == ["policy", "back", "still"]
+    assert "speed_mm_s=0.3" in policy_rows[1] and policy_rows[1].endswith(f"{tree}:12:8")
+    source = dot.read_text()
+    assert "subgraph cluster_abort_policy {" in source and 'label="abort policy' in source
+    cluster = source.split("subgraph cluster_abort_policy {", 1)[1]
+    assert all(name in cluster for name in ("policy ->", "back", "still")) and "go " not in cluster
+
+
+def test_show_of_a_tree_without_abort_has_no_abort_heading(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["show", str(TREES / "good.yaml"), "--table"]) == 0
+    assert "abort policy" not in capsys.readouterr().out
+
+
+def test_validate_set_reaches_the_abort_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tree = tmp_path / "t.yaml"
+    tree.write_text(WITH_ABORT)
+    assert main(["validate", str(tree), "--set", "back.speed_mm_s=0.2"]) == 0
+    assert main(["validate", str(tree), "--set", "back.speed_mm_s=9"]) == 2
+    assert "abort.children[0].params.speed_mm_s: 9 is above the limit 2.0 (from --set back.speed_mm_s=9)" in \
+        capsys.readouterr().out

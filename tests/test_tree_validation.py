@@ -1,5 +1,6 @@
 """Tree-file validation: each kind of malformed tree gives its message at the right FILE:LINE:COL, plus
-includes with params, include cycles and `--set` overrides."""
+includes with params, include cycles, `--set` overrides (the abort policy's nodes too), node names,
+booleans against numbers, and one message per root cause."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from test_tree_fakes import MoveParams, registry
 from rvc_bt.errors import TreeError
 from rvc_bt.tree import check_tree, load_tree
 from rvc_bt.tree.messages import translate
-from rvc_bt.tree.source import Loc, YMap
+from rvc_bt.tree.scalars import bool_number_problems
+from rvc_bt.tree.source import Loc, YList, YMap
 
 TREES = Path(__file__).parent / "trees"
 BAD = TREES / "bad"
@@ -174,3 +176,177 @@ def test_nan_against_each_kind_of_bound(bound: dict[str, float], expected: str) 
         params(**where)
     problems = translate(info.value, where, "root.params", params, "parameter")
     assert [str(p) for p in problems] == [f"t.yaml:4:12: root.params.x: {expected}"]
+
+
+def _problems(tmp_path: Path, text: str, overrides: tuple[str, ...] = ()) -> list[str]:
+    """Every problem `check_tree` finds in a tree file with body `text`, as printed."""
+    tree = tmp_path / "t.yaml"
+    tree.write_text(text)
+    return [str(p) for p in check_tree(tree, list(overrides), registry=registry()).problems]
+
+
+REPEAT = "version: 1\nroot:\n  repeat: again\n  num_success: {}\n  child: {{skill: Move}}\n"
+
+
+@pytest.mark.parametrize("count", ["0", "-2"], ids=["zero", "minus-two"])
+def test_repeat_count_must_be_at_least_one_or_minus_one(tmp_path: Path, count: str) -> None:
+    problems = _problems(tmp_path, REPEAT.format(count))
+    assert problems == [f"{tmp_path / 't.yaml'}:4:16: root.num_success: {count} is not a repeat count: "
+                        "expected at least 1, or -1 to repeat for ever"]
+
+
+@pytest.mark.parametrize("count", ["1", "-1"], ids=["once", "for-ever"])
+def test_repeat_count_of_one_or_minus_one_is_valid(tmp_path: Path, count: str) -> None:
+    assert _problems(tmp_path, REPEAT.format(count)) == []
+
+
+ABORT_TREE = ("version: 1\nroot:\n  sequence: main\n  memory: true\n  children:\n    - {skill: Move, name: go}\n"
+              "abort:\n  selector: policy\n  memory: true\n  children:\n"
+              "    - {skill: Move, name: back, params: {speed_mm_s: 0.3}}\n")
+
+
+def test_set_reaches_a_node_of_the_abort_policy(tmp_path: Path) -> None:
+    path = tmp_path / "t.yaml"
+    path.write_text(ABORT_TREE)
+    tree = load_tree(path, ["back.speed_mm_s=0.2", "policy.memory=false"], registry())
+    assert tree.spec("back").params.speed_mm_s == pytest.approx(0.2)  # type: ignore[union-attr]
+    assert tree.nodes["back"].params.speed_mm_s == pytest.approx(0.2)  # type: ignore[attr-defined]
+    assert tree.spec("policy").fields.memory is False  # type: ignore[union-attr]
+
+
+def test_set_out_of_range_in_the_abort_policy_names_the_abort_node(tmp_path: Path) -> None:
+    assert _problems(tmp_path, ABORT_TREE, ("back.speed_mm_s=9",)) == [
+        f"{tmp_path / 't.yaml'}:11:54: abort.children[0].params.speed_mm_s: 9 is above the limit 2.0 "
+        "(from --set back.speed_mm_s=9)"]
+
+
+def test_set_reaches_the_shipped_abort_retract() -> None:
+    shipped = Path(__file__).resolve().parents[1] / "trees" / "cannulation.yaml"
+    tree = load_tree(shipped, ["abort_retract.speed_mm_s=0.2"])
+    assert tree.nodes["abort_retract"].params.speed_mm_s == pytest.approx(0.2)  # type: ignore[attr-defined]
+
+
+def test_a_name_in_both_the_tree_and_the_abort_policy_is_refused(tmp_path: Path) -> None:
+    problems = _problems(tmp_path, ABORT_TREE.replace("name: back", "name: go"))
+    assert problems == [f"{tmp_path / 't.yaml'}:11:8: abort.children[0]: duplicate node name 'go' (first at "
+                        f"{tmp_path / 't.yaml'}:6:8); node names must be unique across the tree and its abort "
+                        "policy (one name space) (give one a 'name:')"]
+
+
+def test_a_shared_name_is_refused_even_when_the_root_is_broken(tmp_path: Path) -> None:
+    problems = _problems(tmp_path, ABORT_TREE.replace("sequence: main", "sequense: main")
+                         .replace("name: back", "name: go"))
+    assert len(problems) == 2, problems
+    assert "unknown node kind 'sequense'" in problems[0] and "duplicate node name 'go'" in problems[1]
+
+
+LEAF = "version: 1\nroot:\n  sequence: main\n  memory: true\n  children:\n    - skill: Move\n      name: m\n"
+
+# (id, tree text, line, col, node path, message)
+MIXED = [
+    ("bool-for-float", LEAF + "      params: {speed_mm_s: true}\n", 8, 28, "root.children[0].params.speed_mm_s",
+     "expected a number, got true (a boolean)"),
+    ("bool-for-int", LEAF + "      params: {ticks: false}\n", 8, 23, "root.children[0].params.ticks",
+     "expected a number, got false (a boolean)"),
+    ("number-for-bool", LEAF + "      params: {succeed: 1}\n", 8, 25, "root.children[0].params.succeed",
+     "expected true or false, got 1 (a number)"),
+    ("bool-for-field", "version: 1\nroot:\n  timeout: t\n  duration_s: true\n  child: {skill: Move}\n", 4, 15,
+     "root.duration_s", "expected a number, got true (a boolean)"),
+    ("number-for-memory", "version: 1\nroot:\n  sequence: s\n  memory: 1\n  children: [{skill: Move}]\n", 4, 11,
+     "root.memory", "expected true or false, got 1 (a number)"),
+]
+
+
+@pytest.mark.parametrize(("text", "line", "col", "path", "message"), [m[1:] for m in MIXED],
+                         ids=[m[0] for m in MIXED])
+def test_booleans_and_numbers_are_not_interchangeable(tmp_path: Path, text: str, line: int, col: int, path: str,
+                                                      message: str) -> None:
+    assert _problems(tmp_path, text) == [f"{tmp_path / 't.yaml'}:{line}:{col}: {path}: {message}"]
+
+
+def test_a_boolean_from_set_is_refused_for_a_number(tmp_path: Path) -> None:
+    problems = _problems(tmp_path, LEAF, ("m.distance_mm=true",))
+    assert problems == [f"{tmp_path / 't.yaml'}:6:7: root.children[0].params.distance_mm: expected a number, "
+                        "got true (a boolean) (from --set m.distance_mm=true)"]
+
+
+def test_a_boolean_item_of_a_number_tuple_is_refused() -> None:
+    model = create_model("Params", goal_px=(tuple[float, float] | None, None))
+    where = YMap(Loc(Path("t.yaml"), 3, 5))
+    items = YList(Loc(Path("t.yaml"), 4, 14))
+    items.extend([True, 2.0])
+    items.item_locs.extend([Loc(Path("t.yaml"), 4, 15), Loc(Path("t.yaml"), 4, 21)])
+    where.set("goal_px", items, Loc(Path("t.yaml"), 4, 14))
+    problems, fields = bool_number_problems(model, where, "root.params")
+    assert [str(p) for p in problems] == ["t.yaml:4:15: root.params.goal_px[0]: expected a number, got true "
+                                          "(a boolean)"]
+    assert fields == {"goal_px"}
+
+
+# (id, tree text, line, col, node path, refused characters)
+BAD_NAMES = [
+    ("space-and-bang", 'version: 1\nroot:\n  sequence: "Bad Name!"\n  memory: true\n  children: [{skill: Move}]\n',
+     3, 13, "root.sequence", "' ', '!' not allowed"),
+    ("dot", LEAF.replace("name: m", "name: a.b"), 7, 13, "root.children[0].name", "'.' not allowed (a '.' would "
+                                                                                  "split --set NODE.PARAM=VALUE)"),
+    ("digit-first", LEAF.replace("name: m", "name: 2nd"), 7, 13, "root.children[0].name",
+     "it must start with a letter or '_'"),
+]
+
+
+@pytest.mark.parametrize(("text", "line", "col", "path", "words"), [b[1:] for b in BAD_NAMES],
+                         ids=[b[0] for b in BAD_NAMES])
+def test_a_node_name_has_only_letters_digits_underscore_and_dash(tmp_path: Path, text: str, line: int, col: int,
+                                                                 path: str, words: str) -> None:
+    problems = _problems(tmp_path, text)
+    assert len(problems) == 1, problems
+    assert problems[0].startswith(f"{tmp_path / 't.yaml'}:{line}:{col}: {path}: invalid node name ")
+    assert words in problems[0]
+    assert "a node name has only ASCII letters, digits, '_' and '-', starting with a letter or '_'" in problems[0]
+
+
+@pytest.mark.parametrize("name", ["_x", "lower-2", "Z9_a-b"])
+def test_well_formed_names_are_valid(tmp_path: Path, name: str) -> None:
+    assert _problems(tmp_path, LEAF.replace("name: m", f"name: {name}")) == []
+
+
+def test_an_unknown_root_kind_still_reports_the_problems_below_it(tmp_path: Path) -> None:
+    problems = _problems(tmp_path, "version: 1\nroot:\n  sequense: main\n  memory: true\n  children:\n"
+                                   "    - skill: Mvoe\n    - skill: Move\n      params: {speed_mm_s: 9}\n"
+                                   "    - inverter: inv\n      child: {condition: Flg}\n")
+    where = tmp_path / "t.yaml"
+    assert problems == [
+        f"{where}:3:3: root: unknown node kind 'sequense'; did you mean 'sequence'?",
+        f"{where}:6:14: root.children[0].skill: unknown skill 'Mvoe'; did you mean 'Move'?",
+        f"{where}:8:28: root.children[1].params.speed_mm_s: 9 is above the limit 2.0",
+        f"{where}:10:26: root.children[2].child.condition: unknown condition 'Flg'; did you mean 'Flag'?",
+    ]
+
+
+def test_two_kind_keys_still_report_the_problems_below(tmp_path: Path) -> None:
+    problems = _problems(tmp_path, "version: 1\nroot:\n  sequence: a\n  selector: b\n  memory: true\n"
+                                   "  children: [{skill: Mvoe}]\n")
+    assert len(problems) == 2 and "exactly one kind key" in problems[0] and "'Mvoe'" in problems[1], problems
+
+
+def test_an_undefined_include_parameter_is_reported_once(tmp_path: Path) -> None:
+    (tmp_path / "sub.yaml").write_text("version: 1\nparams: {x: 1}\nroot:\n  skill: Move\n"
+                                       "  params: {speed_mm_s: '${hold}'}\n")
+    problems = _problems(tmp_path, "version: 1\nroot:\n  sequence: m\n  memory: true\n  children:\n"
+                                   "    - include: sub.yaml\n")
+    assert problems == [f"{tmp_path / 'sub.yaml'}:5:24: root.children[0]<sub.yaml>.params.speed_mm_s: "
+                        "undefined substitution ${hold} (declare it under the file's params:)"]
+
+
+@pytest.mark.parametrize(("where", "value"), [
+    ("name", '"${side}_move"'), ("selected", '["${side}"]'), ("skill", '"${kind}"'), ("children", '"${kids}"'),
+], ids=["name", "selected", "skill", "children"])
+def test_an_undefined_substitution_is_the_only_problem_wherever_it_is(tmp_path: Path, where: str,
+                                                                      value: str) -> None:
+    node = {"name": f"sequence: s\n  memory: true\n  children:\n    - {{skill: Move, name: {value}}}\n",
+            "selected": f"parallel: p\n  policy: success_on_selected\n  selected: {value}\n  children:\n"
+                        "    - {skill: Move, name: m}\n",
+            "skill": f"sequence: s\n  memory: true\n  children:\n    - {{skill: {value}}}\n",
+            "children": f"sequence: s\n  memory: true\n  children: {value}\n"}[where]
+    problems = _problems(tmp_path, f"version: 1\nparams: {{x: 1}}\nroot:\n  {node}")
+    assert len(problems) == 1 and "undefined substitution" in problems[0], problems

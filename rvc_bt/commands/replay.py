@@ -35,8 +35,8 @@ def run(args: argparse.Namespace) -> int:
     if args.step is not None:
         positive_finite("--step", args.step)
     for t in args.at:
-        if not math.isfinite(t):
-            raise UsageError(f"--at {t}: expected a finite time in seconds")
+        if not math.isfinite(t) or t < 0:
+            raise UsageError(f"--at {t}: expected a finite time in seconds, at or after 0 (the trial's start)")
     rec = read_recording(args.recording)
     if not rec.complete:
         print(f"note: {args.recording} was cut short; replaying up to its last flushed data")
@@ -48,9 +48,12 @@ def run(args: argparse.Namespace) -> int:
                              f"trial (at most {MAX_STEP_PRINTS}); choose a larger step")
         times += [i * args.step for i in range(n)]
     if times:
+        end_s = rec.duration_s
         for t in sorted(times):
             snap = tree_at(rec, t)
             print(f"--- t = {t:.2f} s ---")
+            if t > end_s + 1e-9:
+                print(f"(t is past the end of the recording, {end_s:.1f} s: showing the last tree)")
             print(render_tree(snap) if snap else "(no snapshot yet)")
         return 0
     session = open_session(TransportConfig.from_args(args))

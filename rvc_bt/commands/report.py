@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
+from typing import Any
 
 from rvc_bt.commands._arg_checks import writable_folder
 from rvc_bt.errors import UsageError
@@ -17,10 +19,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="folder for the PNGs and summary.json")
 
 
-def _fmt(stat: dict | None) -> str:
-    if not stat or stat.get("median") is None:
+# What the console prints for each per-trial number: its label and unit (µm to 0.1 µm, as the figures do).
+_NUMBERS = (("xy_error_um", "XY error", "µm"), ("contact_overshoot_um", "contact overshoot", "µm"),
+            ("puncture_overshoot_um", "puncture overshoot", "µm"), ("duration_s", "duration", "s"))
+
+
+def _value(value: float | None, unit: str) -> str:
+    """`1.5 µm`, `8.6 s`; "—" when the trial did not get that far (or the number is not finite)."""
+    if value is None or not math.isfinite(value):
         return "—"
-    return f"median {stat['median']:.1f}  mean {stat['mean']:.1f}  max {stat['max']:.1f}"
+    return f"{value:.1f} {unit}"
+
+
+def _trial_line(row: dict[str, Any]) -> str:
+    """One trial's numbers for the console: `seed5: XY error 0.7 µm, contact overshoot 3.0 µm, ...`."""
+    return f"{row['name']}: " + ", ".join(f"{label} {_value(row.get(key), unit)}" for key, label, unit in _NUMBERS)
+
+
+def _stats_line(key: str, stat: dict[str, Any] | None) -> str:
+    """One statistic across trials: `  contact overshoot   median 3.0 µm, mean 3.0 µm, max 3.0 µm (n=2)`."""
+    label, unit = next((label, unit) for k, label, unit in _NUMBERS if k == key)
+    if not stat or stat.get("median") is None:
+        return f"  {label:<20} —"
+    return (f"  {label:<20} median {_value(stat['median'], unit)}, mean {_value(stat['mean'], unit)}, "
+            f"max {_value(stat['max'], unit)} (n={stat['n']})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,12 +54,10 @@ def run(args: argparse.Namespace) -> int:
     writable_folder("--out", args.out)  # before reading: an existing file there would fail after the work
     summary = build_report(list(args.recordings), args.out)
     for row in summary["trials"]:
-        print(f"{row['name']}: XY error {row['xy_error_um']}, contact overshoot {row['contact_overshoot_um']}, "
-              f"puncture overshoot {row['puncture_overshoot_um']}, duration {row['duration_s']:.1f} s")
+        print(_trial_line(row))
     if "stats" in summary:
-        st = summary["stats"]
-        for key in ("xy_error_um", "contact_overshoot_um", "puncture_overshoot_um", "duration_s"):
-            print(f"  {key:<22} {_fmt(st[key])}")
+        for key, _label, _unit in _NUMBERS:
+            print(_stats_line(key, summary["stats"][key]))
     for path in summary["incomplete"]:
         print(f"note: {path} was cut short (no footer); plotted up to its last flushed data")
     print(f"wrote {len(summary['files'])} figures to {args.out}")

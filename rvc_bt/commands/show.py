@@ -1,4 +1,8 @@
-"""`rvc-bt show TREE [--set ...] [--dot F] [--svg F] [--table]`: draw a tree (unicode; dot/SVG via Graphviz)."""
+"""`rvc-bt show TREE [--set ...] [--dot F] [--svg F] [--table]`: draw a tree (unicode; dot/SVG via Graphviz).
+
+The abort policy (`abort:`), when the file has one, is drawn after the tree under its own heading in the
+text and the table, and as a labelled cluster in dot and SVG.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ from pathlib import Path
 
 from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.tree.load import load_tree
-from rvc_bt.tree.render import node_table, render_svg, unicode_text, write_dot
+from rvc_bt.tree.render import ABORT_LABEL, node_table, render_svg, unicode_text, write_dot
 
 NAME = "show"
 HELP = "draw a tree file as text, Graphviz dot or SVG"
@@ -25,12 +29,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     tree = load_tree(args.tree, args.overrides)
     sys.stdout.write(f"{tree.name} ({args.tree})\n{unicode_text(tree.root)}\n")
+    if tree.abort is not None:
+        sys.stdout.write(f"{ABORT_LABEL}:\n{unicode_text(tree.abort)}\n")
     if args.table:
         sys.stdout.write(node_table(tree.specs) + "\n")
+        if tree.abort_specs is not None:
+            sys.stdout.write(f"{ABORT_LABEL}:\n{node_table(tree.abort_specs)}\n")
     if args.dot is not None:
-        write_dot(tree.root, args.dot)
+        write_dot(tree.root, args.dot, tree.abort)
         sys.stdout.write(f"wrote {args.dot}\n")
     if args.svg is not None:
-        render_svg(tree.root, args.svg)
+        render_svg(tree.root, args.svg, abort=tree.abort)
         sys.stdout.write(f"wrote {args.svg}\n")
     return 0

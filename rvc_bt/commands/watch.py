@@ -76,4 +76,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         sub.close()
         session.close()
+    if not shown and deadline is not None and time.monotonic() >= deadline:
+        where = ("connected to " + ", ".join(config.connect)) if config.connect else "no --connect endpoint given"
+        sys.stderr.write(f"rvc-bt watch: no tree snapshot on {Keys(config.ns).bt_snapshot} within {args.timeout:g} s "
+                         f"({where}); is a trial running with --listen EP, and is EP what --connect names?\n")
     return 0 if shown else 1

@@ -15,6 +15,7 @@ from rvc_bt.perception.tip_tracker import TipPrior
 from rvc_bt.transport.codec import Frame, RobotState
 
 _log = get_logger("perception")
+TRACEBACKS_LOGGED = 3  # a detector fault logs its traceback the first few times, then one line per frame
 
 
 class PerceptionPipeline:
@@ -57,4 +58,7 @@ class PerceptionPipeline:
         except Exception as exc:  # a detector fault must not crash the trial: conditions fail safe
             p.errors += 1
             p.last_error = f"{type(exc).__name__}: {exc}"
-            _log.error("perception_error", error=p.last_error, frame_seq=frame.seq)
+            if p.errors <= TRACEBACKS_LOGGED:  # where it came from, for the report; then one line each
+                _log.exception("perception_error", error=p.last_error, frame_seq=frame.seq)
+            else:
+                _log.error("perception_error", error=p.last_error, frame_seq=frame.seq)

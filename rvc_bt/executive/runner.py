@@ -166,6 +166,7 @@ class Executive:
         tree = py_trees.trees.BehaviourTree(self.abort_root)
         start: float | None = None
         outcome = "did not finish"
+        failures: dict[str, str] = {}  # node name → why it failed, in the order seen (a selector resets them)
         try:
             while True:
                 if interrupt.take():
@@ -173,8 +174,9 @@ class Executive:
                 state = self._tick(tree, self.abort_root, last_seq)
                 last_seq = state.seq
                 start = state.stamp_s if start is None else start
+                _note_failures(self.abort_root, failures)
                 if self.abort_root.status == py_trees.common.Status.SUCCESS:
-                    outcome = "completed"
+                    outcome = _completed(failures)
                     break
                 if self.abort_root.status == py_trees.common.Status.FAILURE:
                     outcome = f"failed ({self.abort_root.feedback_message or 'see the snapshot'})"
@@ -238,3 +240,18 @@ class Executive:
         self.robot.stop(reason)
         self.robot.flush()
         return nxt
+
+
+def _note_failures(root: py_trees.behaviour.Behaviour, failures: dict[str, str]) -> None:
+    """Add the nodes under `root` that failed this tick (the root aside), with their feedback."""
+    for node in root.iterate():
+        if node is not root and node.status == py_trees.common.Status.FAILURE and node.name not in failures:
+            failures[node.name] = node.feedback_message or "failed"
+
+
+def _completed(failures: dict[str, str]) -> str:
+    """The abort policy's outcome when it succeeded: "completed", or which of its nodes failed on the way
+    (a guard that found the robot unsafe, a retract that faulted), so a fallback is never silent."""
+    if not failures:
+        return "completed"
+    return "completed by a fallback, after " + "; ".join(f"{name}: {why}" for name, why in failures.items())

@@ -482,5 +482,8 @@ def _half_crossing(height: NDArray[np.float32], prior_index: int, fraction: floa
     if i == 0 or i >= n:
         return None
     a, b = float(height[i - 1]), float(height[i])
-    frac = (a - thresh) / (a - b) if a != b else 0.0
+    # Between samples i-1 and i. When the search starts already below (i is its first sample and i-1 is
+    # below too), the straight line through them crosses the threshold elsewhere, even far past the strip:
+    # keep the crossing on the segment.
+    frac = min(max((a - thresh) / (a - b), 0.0), 1.0) if a != b else 0.0
     return (i - 1) + frac, level

@@ -45,6 +45,22 @@ def save_weights(model: PunctureNet, path: Path, summary: dict[str, Any]) -> Non
                 "state_dict": state, "summary": summary}, path)
 
 
+def torch_load_problem(exc: Exception) -> str:
+    """What went wrong in a `torch.load(..., weights_only=True)`, in one line and without torch's advice to
+    load the file unsafely (weights_only=False runs whatever code a pickle holds) or to file an issue."""
+    text = str(exc)
+    if "Unsupported global" in text:
+        return ("it holds Python objects besides tensors and plain data, which rvc-bt refuses to load: "
+                "unpickling them could run code")
+    if "Weights only load failed" in text:  # the unpickler's own reason follows torch's advice
+        tail = text.split("WeightsUnpickler error:", 1)[-1] if "WeightsUnpickler error:" in text else ""
+        lines = [line.strip() for line in tail.splitlines() if line.strip()]
+        text = lines[0] if lines else "unreadable pickle"
+    first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
+    first = first if len(first) <= 160 else first[:157] + "..."
+    return f"{type(exc).__name__}: {first}; the file is corrupt or not a torch file"
+
+
 def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]:
     """Load (model in eval mode, training summary) from `path` (default: the shipped weights).
 
@@ -59,8 +75,7 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises pickle/zip/runtime errors of several kinds on a bad file
-        raise PunctureWeightsError(f"puncture weights {path}: cannot be read ({type(exc).__name__}: {exc}); "
-                                   "the file is corrupt or not a torch file") from exc
+        raise PunctureWeightsError(f"puncture weights {path}: cannot be read ({torch_load_problem(exc)})") from exc
     if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
         found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
         raise PunctureWeightsError(f"puncture weights {path}: expected format {WEIGHTS_FORMAT!r}, got {found!r}")

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from rvc_bt.datasets.puncture import PunctureDataset
 from rvc_bt.errors import UsageError
 from rvc_bt.log import get_logger
-from rvc_bt.puncture.detector import ConfirmationRule, save_weights
+from rvc_bt.puncture.detector import ConfirmationRule, save_weights, torch_load_problem
 from rvc_bt.puncture.model import ModelConfig, PunctureNet, normalize_crops
 from rvc_bt.puncture.windows import WindowSpec
 
@@ -109,12 +109,18 @@ def train_model(data: PunctureDataset, config: TrainConfig, checkpoint: Path | N
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     start_step = 0
     if checkpoint is not None and checkpoint.is_file():
-        state = torch.load(checkpoint, weights_only=False)
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
-        start_step = int(state["step"])
+        try:  # plain data and tensors only: a checkpoint never needs to run code to load
+            state = torch.load(checkpoint, weights_only=True)
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            rng.bit_generator.state = state["rng"]
+            torch.set_rng_state(state["torch_rng"])
+            start_step = int(state["step"])
+        except Exception as exc:  # torch and pickle raise many kinds on a bad or foreign file
+            problem = torch_load_problem(exc) if not isinstance(exc, KeyError | TypeError | ValueError) else (
+                f"{type(exc).__name__}: {exc}; not a checkpoint of this training")
+            raise UsageError(f"train puncture: checkpoint {checkpoint}: cannot resume from it ({problem}); delete "
+                             f"it to train from the start") from exc
         _log.info("resumed from checkpoint", checkpoint=str(checkpoint), step=start_step)
     spec = WindowSpec(config.model.window_length, config.model.window_stride)
     offsets = torch.arange(0, spec.span_frames + 1, spec.stride)

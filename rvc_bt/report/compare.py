@@ -47,7 +47,7 @@ def comparison(series: list[TrialSeries], path: Path) -> dict[str, Any]:
     ax = axes[4]
     for s in series:
         rel = s.tip_m[:, :2] - (np.array(s.goal_m) if s.goal_m is not None else s.tip_m[-1, :2])
-        nav = np.array([p in ("", "navigate") for p in s.phase])
+        nav = s.navigation()
         ax.plot(rel[nav, 0] * 1e3, rel[nav, 1] * 1e3, lw=1, label=s.name)
     ax.plot(0, 0, "*", color="tab:green", ms=14)
     ax.set(title="navigation relative to goal", xlabel="x (mm)", ylabel="y (mm)")

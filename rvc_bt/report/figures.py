@@ -2,7 +2,8 @@
 
 `trial_figure`: XY navigation trajectory with the goal, 3D trajectory, the insertion seen from the side,
 extra Z travel after contact and after puncture, error to goal over time, tip speed during navigation and
-insertion. `scores_figure`: NCC drop and p(puncture) over time with their thresholds and the events.
+insertion. `scores_figure`: NCC drop and p(puncture) over time with the thresholds the trial used and the
+events. `draw_trial` / `draw_scores` build the same figures without writing them (to inspect the layout).
 """
 
 from __future__ import annotations
@@ -14,8 +15,11 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display on these machines
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.layout_engine import ConstrainedLayoutEngine
+from matplotlib.ticker import MaxNLocator
 
-from rvc_bt.report.series import NCC_GAMMA_DEFAULT, PUNCTURE_THRESHOLD_DEFAULT, TrialSeries
+from rvc_bt.report.series import TrialSeries
 
 _EVENT_STYLE = {"contact": ("tab:orange", "true contact"), "puncture": ("tab:red", "true puncture"),
                 "contact_detected": ("tab:orange", "contact detected"),
@@ -24,6 +28,13 @@ _EVENT_STYLE = {"contact": ("tab:orange", "true contact"), "puncture": ("tab:red
                 "tissue_damage": ("black", "tissue damage (true)")}
 _PHASE_COLOR = {"navigate": "tab:blue", "lower": "tab:orange", "insert": "tab:red", "infuse": "tab:purple",
                 "retract": "tab:gray"}
+
+
+def _legend(ax: plt.Axes, **kwargs: float) -> None:
+    """A legend when something on `ax` is labelled (a cut-short trial may have drawn nothing; matplotlib
+    would warn about an empty legend)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)
 
 
 def _mark_events(ax: plt.Axes, s: TrialSeries, kinds: tuple[str, ...]) -> None:
@@ -36,12 +47,21 @@ def _mark_events(ax: plt.Axes, s: TrialSeries, kinds: tuple[str, ...]) -> None:
 
 def trial_figure(s: TrialSeries, path: Path) -> Path:
     """Write the Fig. 3-style overview of one trial to `path` (PNG) and return it."""
-    fig = plt.figure(figsize=(16, 9), constrained_layout=True)
-    grid = fig.add_gridspec(2, 4)
+    fig = draw_trial(s)
+    fig.savefig(path)  # at the figure's own dpi: the layout was computed for it
+    plt.close(fig)
+    return path
+
+
+def draw_trial(s: TrialSeries) -> Figure:
+    """The Fig. 3-style overview of one trial (the caller closes it)."""
+    # The 3D panel's z label is its rightmost text and lands right beside the side view's y label: a gap
+    # between the panels (w_pad, inches each side; default 3 pt), a wider column and a smaller cube part them.
+    fig = plt.figure(figsize=(16, 9), dpi=110, layout=ConstrainedLayoutEngine(w_pad=0.15))
+    grid = fig.add_gridspec(2, 4, width_ratios=(1.0, 1.15, 1.0, 1.0))
     um = 1e6
     phases = np.array(s.phase)
-    later = np.flatnonzero(~np.isin(phases, ("", "navigate")))
-    nav = np.arange(len(phases)) < (later[0] if later.size else len(phases))  # up to the end of navigation
+    nav = s.navigation()
     working = np.isin(phases, ("lower", "insert", "infuse"))  # lowering to the end of the hold
     # (a) XY navigation trajectory with the goal
     ax = fig.add_subplot(grid[0, 0])
@@ -51,7 +71,7 @@ def trial_figure(s: TrialSeries, path: Path) -> Path:
         ax.plot(s.goal_m[0] * 1e3, s.goal_m[1] * 1e3, "*", color="tab:green", ms=14, label="goal")
     ax.set(xlabel="x (mm)", ylabel="y (mm)", title="XY navigation trajectory")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7)
+    _legend(ax, fontsize=7)
     # (b) 3D trajectory coloured by phase
     ax3 = fig.add_subplot(grid[0, 1], projection="3d")
     for name in dict.fromkeys(s.phase):
@@ -59,7 +79,11 @@ def trial_figure(s: TrialSeries, path: Path) -> Path:
         ax3.plot(s.tip_m[mask, 0] * 1e3, s.tip_m[mask, 1] * 1e3, s.tip_m[mask, 2] * 1e3, ".", ms=1.5,
                  color=_PHASE_COLOR.get(name, "k"), label=name or "before")
     ax3.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title="3D trajectory")
-    ax3.legend(fontsize=6, markerscale=5)
+    ax3.set_box_aspect(None, zoom=0.82)
+    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):
+        axis.set_major_locator(MaxNLocator(4))  # the default crowds a small cube's tick labels together
+        axis.labelpad = 8  # clear of the tick labels
+    _legend(ax3, fontsize=6, markerscale=5)
     # (c) the insertion from the side: z against x around contact and puncture
     ax = fig.add_subplot(grid[0, 2])
     t_contact = s.events.get("contact", s.events.get("contact_detected"))
@@ -73,7 +97,7 @@ def trial_figure(s: TrialSeries, path: Path) -> Path:
             ax.plot(s.tip_m[i, 0] * 1e3, s.tip_m[i, 2] * um, marker, color=color, mfc="none"
                     if kind.endswith("_detected") else color, label=label)
     ax.set(xlabel="x (mm)", ylabel="z (µm)", title="Insertion, side view")
-    ax.legend(fontsize=7)
+    _legend(ax, fontsize=7)
     # (d) extra Z travel after contact and after puncture
     ax = fig.add_subplot(grid[0, 3])
     for kind, color in (("contact", "tab:orange"), ("puncture", "tab:red")):
@@ -87,8 +111,8 @@ def trial_figure(s: TrialSeries, path: Path) -> Path:
                         label=f"{kind} detected: {over:.1f} µm")
     ax.axhline(0, color="k", lw=0.5)
     ax.set(xlabel="time after event (s)", ylabel="extra z travel (µm)",
-           title="Extra Z travel after events (until retraction)")
-    ax.legend(fontsize=7)
+           title="Extra Z travel after events\n(until retraction)")
+    _legend(ax, fontsize=7)
     # (e) error to goal over time
     ax = fig.add_subplot(grid[1, 0:2])
     err = s.error_to_goal_um()
@@ -97,7 +121,7 @@ def trial_figure(s: TrialSeries, path: Path) -> Path:
     _mark_events(ax, s, ("navigated", "contact", "contact_detected", "puncture", "puncture_detected",
                         "double_puncture", "tissue_damage"))
     ax.set(xlabel="time (s)", ylabel="XY error to goal (µm)", title="Error to goal")
-    ax.legend(fontsize=7)
+    _legend(ax, fontsize=7)
     # (f) tip speed during navigation and insertion
     ax = fig.add_subplot(grid[1, 2:4])
     speed = s.speed_mm_s()
@@ -105,28 +129,33 @@ def trial_figure(s: TrialSeries, path: Path) -> Path:
         mask = np.array([p == name for p in s.phase])
         ax.plot(s.t_s[mask], speed[mask], ".", ms=2, color=_PHASE_COLOR.get(name, "k"), label=name or "before")
     ax.set(xlabel="time (s)", ylabel="tip speed (mm/s)", title="Tip speed by phase")
-    ax.legend(fontsize=7, markerscale=4)
+    _legend(ax, fontsize=7, markerscale=4)
     fig.suptitle(f"{s.name}: trial overview (tip from {s.source})")
-    fig.savefig(path, dpi=110)
+    return fig
+
+
+def scores_figure(s: TrialSeries, path: Path) -> Path:
+    """Write NCC drop and p(puncture) over time, with the trial's thresholds and events, to `path` (PNG)."""
+    fig = draw_scores(s)
+    fig.savefig(path)  # at the figure's own dpi: the layout was computed for it
     plt.close(fig)
     return path
 
 
-def scores_figure(s: TrialSeries, path: Path, gamma: float = NCC_GAMMA_DEFAULT,
-                  puncture_threshold: float = PUNCTURE_THRESHOLD_DEFAULT) -> Path:
-    """Write NCC drop and p(puncture) over time, with thresholds and events, to `path` (PNG)."""
-    fig, (a, b) = plt.subplots(2, 1, figsize=(12, 6), sharex=True, constrained_layout=True)
+def draw_scores(s: TrialSeries) -> Figure:
+    """NCC drop and p(puncture) over time with `s.ncc_gamma` and `s.puncture_threshold`, each labelled with
+    where its value came from (the caller closes the figure)."""
+    gamma, threshold = s.ncc_gamma, s.puncture_threshold
+    fig, (a, b) = plt.subplots(2, 1, figsize=(12, 6), dpi=110, sharex=True, constrained_layout=True)
     a.plot(s.scores_t_s, s.ncc_drop, color="tab:orange", label="NCC drop")
-    a.axhline(gamma, color="k", ls=":", label=f"γ = {gamma:g}")
+    a.axhline(gamma.value, color="k", ls=":", label=f"γ = {gamma.value:g} ({gamma.note})")
     _mark_events(a, s, ("contact", "contact_detected"))
     a.set(ylabel="NCC drop", title="Contact detector (paper eqs. 1–2)")
-    a.legend(fontsize=7)
+    _legend(a, fontsize=7)
     b.plot(s.scores_t_s, s.p_puncture, color="tab:red", label="p(puncture)")
-    b.axhline(puncture_threshold, color="k", ls=":", label=f"threshold {puncture_threshold:g}")
+    b.axhline(threshold.value, color="k", ls=":", label=f"threshold {threshold.value:g} ({threshold.note})")
     _mark_events(b, s, ("puncture", "puncture_detected", "double_puncture"))
     b.set(xlabel="time (s)", ylabel="p(puncture)", ylim=(-0.05, 1.05), title="Puncture CNN")
-    b.legend(fontsize=7)
+    _legend(b, fontsize=7)
     fig.suptitle(f"{s.name}: detector scores")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -1,4 +1,5 @@
-"""What a report plots, pulled out of one recording: tip trajectory, goal, phases, events, scores, metrics.
+"""What a report plots, pulled out of one recording: tip trajectory, goal, phases, events, scores, metrics,
+and the detector thresholds the trial used (from the recording where it says, else the detectors' defaults).
 
 The tip comes from the simulator's truth when the recording has it (`source="truth"`), else from the
 robot's kinematics recorded with each state (`source="kinematics"`). Positions in metres, times in seconds
@@ -8,17 +9,47 @@ from the first recorded robot state.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rvc_bt.errors import UsageError
+from rvc_bt.perception.contact_ncc import NccSettings
 from rvc_bt.recording.reader import Recording
 
 Array = NDArray[np.float64]
-NCC_GAMMA_DEFAULT = 0.06  # rvc_bt.perception.contact_ncc.NccSettings.gamma
-PUNCTURE_THRESHOLD_DEFAULT = 0.5  # rvc_bt.puncture.detector.ConfirmationRule.threshold
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """A detector threshold as drawn on the scores figure, and where its value came from."""
+
+    value: float
+    source: Literal["recording", "detector default"]  # what the trial used, or the recording does not say
+
+    @property
+    def note(self) -> str:
+        return "from the recording" if self.source == "recording" else "detector default; not in the recording"
+
+
+def _ncc_gamma(rec: Recording) -> Threshold:
+    """The contact threshold γ the trial used: the last `ncc_gamma` in the tree's entries (or the snapshots'),
+    else the contact detector's default."""
+    for topic in ("/rvc/bt/entries", "/rvc/bt/snapshot"):
+        for msg in reversed(rec.series(topic)):
+            gamma = (msg.get("entries") or {}).get("ncc_gamma")
+            if isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and np.isfinite(gamma):
+                return Threshold(float(gamma), "recording")
+    return Threshold(NccSettings().gamma, "detector default")
+
+
+def _puncture_threshold() -> Threshold:
+    """The puncture rule's threshold: recordings do not carry it yet, so the detector's default (which the
+    executive uses: `PunctureDetector` gets no other rule)."""
+    from rvc_bt.puncture.detector import ConfirmationRule  # imports torch: only when a report is drawn
+
+    return Threshold(ConfirmationRule().threshold, "detector default")
 
 
 @dataclass
@@ -42,11 +73,19 @@ class TrialSeries:
     metrics: dict[str, Any] = field(default_factory=dict)
     t0_s: float = 0.0
     nominal_z_m: Array | None = None  # the commanded (kinematic) tip height: what overshoot is measured on
+    ncc_gamma: Threshold = field(default_factory=lambda: Threshold(NccSettings().gamma, "detector default"))
+    puncture_threshold: Threshold = field(default_factory=_puncture_threshold)
 
     @property
     def z_m(self) -> Array:
         """Tip height used for Z travel: the kinematic tip (as run_summary does), else the measured one."""
         return self.nominal_z_m if self.nominal_z_m is not None else self.tip_m[:, 2]
+
+    def navigation(self) -> NDArray[np.bool_]:
+        """Which samples belong to navigation: those before the first phase past it (the samples after the
+        tree has finished have no running skill either, and are not navigation)."""
+        later = np.flatnonzero(~np.isin(np.array(self.phase), ("", "navigate")))
+        return np.arange(len(self.phase)) < (later[0] if later.size else len(self.phase))
 
     def z_at(self, t_s: float) -> float:
         """Tip height (m) at the sample nearest `t_s`."""
@@ -149,4 +188,4 @@ def trial_series(rec: Recording, name: str | None = None) -> TrialSeries:
         goal_px=goal_px, goal_m=goal_m, px_per_mm=px_per_mm, events={k: v - t0 for k, v in events.items()},
         scores_t_s=np.array([s["stamp_s"] for s in scores], float) - t0, ncc_drop=col("ncc_drop"),
         ncc_score=col("ncc_score"), p_puncture=col("p_puncture"), metrics=metrics, t0_s=t0,
-        nominal_z_m=nominal_z)
+        nominal_z_m=nominal_z, ncc_gamma=_ncc_gamma(rec))

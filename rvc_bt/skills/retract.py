@@ -29,8 +29,10 @@ class Retract(Skill):
     def start(self) -> None:
         ctx = self.context
         kin = ctx.kinematics()
-        axis = np.asarray(ctx.shared.get("insertion_axis", kin.tip_axis), dtype=float)
-        axis /= np.linalg.norm(axis)
+        # A copy: the kinematics' arrays are read-only (shared by every reader of this tick), and an abort
+        # before any insertion has no recorded axis, so it backs out along the current tip axis.
+        axis = np.array(ctx.shared.get("insertion_axis", kin.tip_axis), dtype=float)
+        axis = axis / np.linalg.norm(axis)
         reference_z = float(ctx.shared.get("contact_tip_m", kin.tip_m)[2])
         rise = reference_z + self.params.height_mm * 1e-3 - float(kin.tip_m[2])
         length = max(rise, 0.0) / max(-axis[2], 0.2)

@@ -8,17 +8,34 @@ file's own `params:`). Include paths are relative to the including file. Problem
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rvc_bt.tree.registry import did_you_mean
-from rvc_bt.tree.source import Loc, Problem, YList, YMap, load_source
+from rvc_bt.tree.source import Loc, Problem, Unresolved, YList, YMap, describe, load_source
 from rvc_bt.tree.spec import KINDS
 
 SUPPORTED_VERSIONS = (1,)
 TOP_KEYS = ("version", "name", "params", "root", "abort")
 _WHOLE = re.compile(r"^\$\{([A-Za-z_][A-Za-z0-9_]*)\}$")
 _PART = re.compile(r"\$\{([^}]*)\}")
+
+
+@dataclass(frozen=True)
+class Site:
+    """Where a file is included: the include node's path, where its `include:` value is written, the target
+    as written, and the include's `params:` (None when it gives none)."""
+
+    path: str
+    loc: Loc
+    target: str
+    params: YMap | None = None
+
+    @property
+    def root_path(self) -> str:
+        """The node path of the included root, as validation names it: `root.children[3]<insert.yaml>`."""
+        return f"{self.path}<{self.target}>"
 
 
 class Document:
@@ -31,9 +48,19 @@ class Document:
         self.abort = abort  # the abort policy's node (None when the file has none)
 
 
-def load_document(path: Path, problems: list[Problem], params: YMap | None = None,
-                  chain: tuple[Path, ...] = (), site: str = "") -> Document | None:
-    """Load `path` (included at node path `site` with `params` through `chain`), appending every problem."""
+def load_document(path: Path, problems: list[Problem], site: Site | None = None,
+                  chain: tuple[Path, ...] = ()) -> Document | None:
+    """Load `path` (included at `site` through `chain`, or the top file when `site` is None), appending every
+    problem; a problem about the included file as a whole (syntax, top level) also names the include site."""
+    start = len(problems)
+    try:
+        return _load(path, problems, site, chain)
+    finally:
+        if site is not None:
+            _note_site(problems, start, path, site)
+
+
+def _load(path: Path, problems: list[Problem], site: Site | None, chain: tuple[Path, ...]) -> Document | None:
     data, found = load_source(path)
     problems.extend(found)
     if data is None:
@@ -41,7 +68,7 @@ def load_document(path: Path, problems: list[Problem], params: YMap | None = Non
     top = Loc(path, 1, 1)
     if not isinstance(data, YMap):
         problems.append(Problem(top, "", f"the file must be a mapping with version and root, "
-                                         f"got {type(data).__name__}"))
+                                         f"got {describe(data)}"))
         return None
     for key in data:
         if key not in TOP_KEYS:
@@ -50,38 +77,51 @@ def load_document(path: Path, problems: list[Problem], params: YMap | None = Non
     ok = _check_version(data, path, problems)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:
-        problems.append(Problem(data.value_loc("name"), "name", f"expected a non-empty string, got {name!r}"))
+        problems.append(Problem(data.value_loc("name"), "name", f"expected a non-empty string, got {describe(name)}"))
         name = path.stem
-    values = _param_values(data, params, path, problems, site)
+    values = _param_values(data, site, path, problems)
     if "root" not in data:
         problems.append(Problem(top, "", "missing required key 'root' (the tree's top node)"))
         return None
-    root = _top_node(data, "root", "sequence: NAME", values, path, chain, problems)
+    root = _top_node(data, "root", site.root_path if site is not None else "root", "sequence: NAME", values,
+                     path, chain, problems)
     if root is None:
         return None
     abort = None
     if data.get("abort") is not None:
-        abort = _top_node(data, "abort", "skill: Retract", values, path, chain, problems)
+        abort = _top_node(data, "abort", "abort", "skill: Retract", values, path, chain, problems)
         if abort is None:
             return None
     return Document(path, name, root, abort) if ok else None
 
 
-def _top_node(data: YMap, key: str, example: str, values: dict[str, Any] | None, path: Path,
+def _note_site(problems: list[Problem], start: int, path: Path, site: Site) -> None:
+    """Add `(included from FILE:LINE:COL at NODE-PATH)` to the problems from `start` on that are about the
+    included file `path` as a whole: syntax, top-level keys. Problems inside its nodes are left alone, as
+    their node path already shows the include (`root.children[3]<insert.yaml>...`)."""
+    for i in range(start, len(problems)):
+        problem = problems[i]
+        if problem.loc.file != path or problem.path.startswith(site.root_path) or "(included from " in problem.message:
+            continue
+        problems[i] = Problem(problem.loc, problem.path,
+                              f"{problem.message} (included from {site.loc} at {site.path})")
+
+
+def _top_node(data: YMap, key: str, node_path: str, example: str, values: dict[str, Any] | None, path: Path,
               chain: tuple[Path, ...], problems: list[Problem]) -> Any:
-    """The top-level node under `key` (root or abort), substituted and include-expanded; None if unusable."""
+    """The top-level node under `key` (root or abort), substituted and include-expanded; None if unusable.
+
+    `node_path` names the node in problems as validation will (`root`, or `root.children[3]<insert.yaml>`
+    for the root of an included file).
+    """
     node = data[key]
     if not isinstance(node, YMap):
         problems.append(Problem(data.value_loc(key), key,
-                                f"expected a node mapping (e.g. `{example}`), got {_type(node)}"))
+                                f"expected a node mapping (e.g. `{example}`), got {describe(node)}"))
         return None
     if values is not None:
-        node = _substitute(node, values, data.value_loc(key), key, problems)
-    return _expand(node, key, path, (*chain, path.resolve()), problems)
-
-
-def _type(value: Any) -> str:
-    return "nothing" if value is None else ("a list" if isinstance(value, list) else repr(value))
+        node = _substitute(node, values, data.value_loc(key), node_path, problems)
+    return _expand(node, node_path, path, (*chain, path.resolve()), problems)
 
 
 def _check_version(data: YMap, path: Path, problems: list[Problem]) -> bool:
@@ -96,21 +136,21 @@ def _check_version(data: YMap, path: Path, problems: list[Problem]) -> bool:
     return True
 
 
-def _param_values(data: YMap, given: YMap | None, path: Path, problems: list[Problem],
-                  site: str) -> dict[str, Any] | None:
-    """Defaults of the file's `params:` updated with `given` (from the include site); unknown names are errors."""
+def _param_values(data: YMap, site: Site | None, path: Path, problems: list[Problem]) -> dict[str, Any] | None:
+    """Defaults of the file's `params:` updated with the include site's `params:`; unknown names are errors."""
     declared = data.get("params", None)
     if declared is None:
         declared = YMap(Loc(path, 1, 1))
     if not isinstance(declared, YMap):
         problems.append(Problem(data.value_loc("params"), "params",
-                                f"expected a mapping of substitution names to defaults, got {_type(declared)}"))
+                                f"expected a mapping of substitution names to defaults, got {describe(declared)}"))
         return None
     values: dict[str, Any] = dict(declared)
-    for key, value in (given or {}).items():
+    given = site.params if site is not None and site.params is not None else YMap(Loc(path, 1, 1))
+    for key, value in given.items():
         if key not in declared:
-            assert given is not None
-            problems.append(Problem(given.key_loc(key), f"{site}.params.{key}",
+            assert site is not None
+            problems.append(Problem(given.key_loc(key), f"{site.path}.params.{key}",
                                     f"{path.name} declares no parameter {key!r}{did_you_mean(key, list(declared))}"
                                     f" (declared: {', '.join(declared) or 'none'})"))
             continue
@@ -119,7 +159,11 @@ def _param_values(data: YMap, given: YMap | None, path: Path, problems: list[Pro
 
 
 def _substitute(value: Any, values: dict[str, Any], loc: Loc, path: str, problems: list[Problem]) -> Any:
-    """Replace `${name}` in every string scalar below `value` (a whole-string reference keeps the type)."""
+    """Replace `${name}` in every string scalar below `value` (a whole-string reference keeps the type).
+
+    An undefined name is reported here, once; the text that keeps it becomes `Unresolved`, which later
+    checks skip, so no second error about the placeholder follows.
+    """
     if isinstance(value, YMap):
         for key in list(value):
             value[key] = _substitute(value[key], values, value.value_loc(key), f"{path}.{key}", problems)
@@ -131,23 +175,22 @@ def _substitute(value: Any, values: dict[str, Any], loc: Loc, path: str, problem
     if not isinstance(value, str) or "${" not in value:
         return value
     whole = _WHOLE.match(value)
-    if whole:
-        name = whole.group(1)
-        if name in values:
-            return values[name]
-        problems.append(Problem(loc, path, f"undefined substitution ${{{name}}}{did_you_mean(name, list(values))}"
-                                           f" (declare it under the file's params:)"))
-        return value
+    if whole and whole.group(1) in values:
+        return values[whole.group(1)]
+    undefined = False
 
     def fill(match: re.Match[str]) -> str:
+        nonlocal undefined
         name = match.group(1)
         if name in values:
             return str(values[name])
+        undefined = True
         problems.append(Problem(loc, path, f"undefined substitution ${{{name}}}{did_you_mean(name, list(values))}"
                                            f" (declare it under the file's params:)"))
         return match.group(0)
 
-    return _PART.sub(fill, value)
+    text = _PART.sub(fill, value)
+    return Unresolved(text) if undefined else text
 
 
 def _expand(node: Any, path: str, file: Path, chain: tuple[Path, ...], problems: list[Problem]) -> Any:
@@ -173,14 +216,22 @@ def _include(node: YMap, path: str, file: Path, chain: tuple[Path, ...], problem
             extra = " (an include node takes only include, name, params)" if not hint else ""
             problems.append(Problem(node.key_loc(key), path, f"unknown key {key!r} for include{hint}{extra}"))
     target = node["include"]
+    if isinstance(target, Unresolved):
+        return None  # its undefined ${...} is reported
     if not isinstance(target, str) or not target:
-        problems.append(Problem(node.value_loc("include"), path, f"include: expected a file path, got {_type(target)}"))
+        problems.append(Problem(node.value_loc("include"), path,
+                                f"include: expected a file path, got {describe(target)}"))
         return node
     included = (file.parent / target)
     resolved = included.resolve()
     if resolved in chain:
         names = [p.name for p in (*chain[chain.index(resolved):], resolved)]
         problems.append(Problem(node.value_loc("include"), path, f"include cycle: {' → '.join(names)}"))
+        return None
+    if included.is_dir():
+        problems.append(Problem(node.value_loc("include"), path,
+                                f"include {target!r}: is a folder (looked at {included}); expected a tree "
+                                "file, e.g. insert.yaml, relative to the including file"))
         return None
     if not included.is_file():
         problems.append(Problem(node.value_loc("include"), path,
@@ -189,9 +240,9 @@ def _include(node: YMap, path: str, file: Path, chain: tuple[Path, ...], problem
     params = node.get("params")
     if params is not None and not isinstance(params, YMap):
         problems.append(Problem(node.value_loc("params"), f"{path}.params",
-                                f"expected a mapping of substitutions, got {_type(params)}"))
+                                f"expected a mapping of substitutions, got {describe(params)}"))
         params = None
-    doc = load_document(included, problems, params, chain, path)
+    doc = load_document(included, problems, Site(path, node.value_loc("include"), target, params), chain)
     if doc is None:
         return None
     root = doc.root

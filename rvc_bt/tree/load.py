@@ -44,12 +44,14 @@ class LoadedTree:
     nodes: dict[str, Behaviour]
     specs: NodeSpec
     abort: Behaviour | None = None  # the abort policy, run when the tree fails or is interrupted
+    abort_specs: NodeSpec | None = None  # the abort policy's specs (None when the file has none)
 
     def spec(self, name: str) -> NodeSpec:
-        """The spec of the node named `name` (KeyError if none)."""
-        for spec in self.specs.walk():
-            if spec.name == name:
-                return spec
+        """The spec of the node named `name`, in the tree or its abort policy (KeyError if none)."""
+        for top in (self.specs, self.abort_specs):
+            for spec in top.walk() if top is not None else ():
+                if spec.name == name:
+                    return spec
         raise KeyError(name)
 
 
@@ -64,15 +66,12 @@ def check_tree(path: Path, overrides: Sequence[str] = (), registry: Registry | N
     doc = load_document(Path(path), problems)
     if doc is None:
         return CheckedTree(Path(path), Path(path).stem, None, sorted(problems, key=_sort_key))
-    problems.extend(apply_overrides(doc.root, overrides, registry, Loc(Path(path), 1, 1)))
-    spec = Validator(registry, problems).tree(doc.root)
-    abort_spec = Validator(registry, problems).tree(doc.abort, "abort") if doc.abort is not None else None
-    if spec is not None and abort_spec is not None:
-        names = {s.name for s in spec.walk()}
-        for node in abort_spec.walk():
-            if node.name in names:
-                problems.append(Problem(node.loc, node.path, f"duplicate node name {node.name!r}: the abort policy "
-                                                             "and the tree share one namespace"))
+    tops = [doc.root] if doc.abort is None else [doc.root, doc.abort]
+    problems.extend(apply_overrides(tops, overrides, registry, Loc(Path(path), 1, 1)))
+    validator = Validator(registry, problems)
+    spec = validator.tree(doc.root)
+    abort_spec = validator.tree(doc.abort, "abort") if doc.abort is not None else None
+    validator.check_names()  # one name space: the tree and its abort policy
     return CheckedTree(Path(path), doc.name, spec, sorted(problems, key=_sort_key), abort_spec)
 
 
@@ -85,4 +84,5 @@ def load_tree(path: Path, overrides: Sequence[str] = (), registry: Registry | No
     nodes: dict[str, Behaviour] = {}
     root = build(checked.spec, registry, nodes)
     abort = build(checked.abort_spec, registry, nodes) if checked.abort_spec is not None else None
-    return LoadedTree(path=Path(path), name=checked.name, root=root, nodes=nodes, specs=checked.spec, abort=abort)
+    return LoadedTree(path=Path(path), name=checked.name, root=root, nodes=nodes, specs=checked.spec, abort=abort,
+                      abort_specs=checked.abort_spec)

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ValidationError
 
 from rvc_bt.errors import short_repr
 from rvc_bt.tree.registry import closest, did_you_mean
-from rvc_bt.tree.source import Problem, YMap
+from rvc_bt.tree.source import Problem, Unresolved, YMap
 
 
 def join_path(base: str, parts: tuple[Any, ...]) -> str:
@@ -73,6 +73,9 @@ def _message(err: Any, model: type[BaseModel], what: str) -> str:
     bound = bound_phrase(err)
     if bound is not None:
         return f"{short_repr(value)} {bound}"
+    if kind == "value_error" and "error" in ctx:
+        # Our own validators word the rule to read after the value: "0 is not a repeat count: ...".
+        return f"{short_repr(value)} {ctx['error']}"
     if kind == "literal_error":
         expected = str(ctx.get("expected", ""))
         options = [part.strip().strip("'") for part in expected.replace(" or ", ",").split(",") if part.strip()]
@@ -83,12 +86,19 @@ def _message(err: Any, model: type[BaseModel], what: str) -> str:
     return f"{short_repr(value)}: {msg[:1].lower()}{msg[1:]}"
 
 
-def translate(exc: ValidationError, where: YMap, path: str, model: type[BaseModel], what: str) -> list[Problem]:
-    """One Problem per pydantic error, placed at the offending key/value of `where` (a located mapping)."""
+def translate(exc: ValidationError, where: YMap, path: str, model: type[BaseModel], what: str,
+              skip: frozenset[str] | set[str] = frozenset()) -> list[Problem]:
+    """One Problem per pydantic error, placed at the offending key/value of `where` (a located mapping).
+
+    Errors about a field in `skip` (already reported another way) and about text with an undefined
+    `${...}` (reported where the substitution failed) are left out: one root cause, one message.
+    """
     problems = []
     for err in exc.errors():
         loc_parts = tuple(err["loc"])
         field = str(loc_parts[0]) if loc_parts else ""
+        if field in skip or isinstance(err.get("input"), Unresolved):
+            continue
         if err["type"] == "extra_forbidden":
             loc = where.key_loc(field)
         elif field in where:

@@ -1,8 +1,10 @@
 """`--set NODE.PARAM=VALUE`: command-line overrides of a node's parameter or field, applied before validation.
 
-NODE is a node's unique name; PARAM a parameter of a skill/condition (written into its `params:`) or a
-field of a composite/decorator (`lower_timeout.duration_s=30`). VALUE is parsed as YAML (`30`, `0.5`,
-`true`, `fast`). An unknown NODE or PARAM is a problem naming the nearest valid ones.
+NODE is a node's unique name, in the tree or in its abort policy (they share one name space:
+`abort_retract.speed_mm_s=0.2`); PARAM a parameter of a skill/condition (written into its `params:`,
+`lower.speed_mm_s=0.05`) or a field of a composite/decorator (`approach_with_retry.num_failures=5`).
+VALUE is parsed as YAML (`30`, `0.5`, `true`, `fast`). An unknown NODE or PARAM is a problem naming the
+nearest valid ones.
 """
 
 from __future__ import annotations
@@ -48,19 +50,22 @@ def _param_names(raw: YMap, registry: Registry) -> tuple[list[str], bool] | None
     return list(kind.fields.model_fields), False
 
 
-def apply_overrides(root: YMap, overrides: Sequence[str], registry: Registry, file_loc: Loc) -> list[Problem]:
-    """Write each override into the located tree under `root`; return the problems (unknown node/param)."""
+def apply_overrides(tops: Sequence[YMap], overrides: Sequence[str], registry: Registry,
+                    file_loc: Loc) -> list[Problem]:
+    """Write each override into the located trees under `tops` (the root, then the abort policy: one name
+    space); return the problems (unknown node/param)."""
     problems: list[Problem] = []
     by_name: dict[str, YMap] = {}
-    for raw in iter_nodes(root):
-        name = node_name(raw)
-        if name is not None:
-            by_name.setdefault(name, raw)
+    for top in tops:
+        for raw in iter_nodes(top):
+            name = node_name(raw)
+            if name is not None:
+                by_name.setdefault(name, raw)
     for text in overrides:
         item = parse_override(text)
         if item is None:
             problems.append(Problem(file_loc, "--set", f"{text!r}: expected NODE.PARAM=VALUE, "
-                                                       "e.g. lower_timeout.duration_s=30"))
+                                                       "e.g. lower.speed_mm_s=0.05"))
             continue
         found = by_name.get(item.node)
         if found is None:

@@ -16,6 +16,8 @@ from typing import Any
 
 import yaml
 
+from rvc_bt.errors import short_repr
+
 #: The deepest nesting of mappings and lists a tree file may have (a real tree needs a few dozen levels at
 #: most); deeper files are refused before recursion in the YAML composer or in our own walks can overflow.
 MAX_DEPTH = 100
@@ -96,6 +98,32 @@ class YList(list[Any]):
     def item_loc(self, index: int) -> Loc:
         """Where item `index` is written, else where the sequence starts."""
         return self.item_locs[index] if 0 <= index < len(self.item_locs) else self.loc
+
+
+class Unresolved(str):
+    """Text that kept a `${name}` because `name` is undefined (already reported where it is written).
+
+    Later checks skip such a value, so the one root cause is not followed by a cascade of type errors
+    (`'${hold}': input should be a valid number`) about the placeholder text.
+    """
+
+
+def describe(value: Any) -> str:
+    """What `value` is, in the words of the YAML it came from: `a list`, `a mapping`, `nothing`, `true`, `3`.
+
+    Messages use this rather than a Python type name, so no internal class (`YList`, `YMap`) leaks.
+    """
+    if value is None:
+        return "nothing"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list):
+        return f"a list of {len(value)}" if value else "an empty list"
+    if isinstance(value, dict):
+        return "a mapping" if value else "an empty mapping"
+    if isinstance(value, str):
+        return f"the text {short_repr(value)}"
+    return short_repr(value)
 
 
 def loc_of(value: Any, fallback: Loc) -> Loc:
@@ -242,6 +270,8 @@ def parse_scalar(text: str) -> Any:
 
 def load_source(path: Path) -> tuple[Any, list[Problem]]:
     """Read and parse the tree file at `path`; an unreadable file is a problem, not an exception."""
+    if path.is_dir():
+        return None, [Problem(Loc(path, 1, 1), "", "is a folder, not a tree file (expected a YAML file)")]
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

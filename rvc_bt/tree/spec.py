@@ -12,7 +12,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from rvc_bt.plugins.base import PluginParams
 from rvc_bt.tree.source import Loc
@@ -48,7 +48,15 @@ class RetryFields(_Fields):
 
 
 class RepeatFields(_Fields):
-    num_success: int = Field(ge=-1, le=100000, description="successes needed (-1: forever)")
+    num_success: int = Field(le=100000, description="successes needed (-1: forever)")
+
+    @field_validator("num_success")
+    @classmethod
+    def _count_or_forever(cls, value: int) -> int:
+        """Refuse 0 and negatives other than -1: py_trees' Repeat would succeed at once or never count."""
+        if value != -1 and value < 1:
+            raise ValueError("is not a repeat count: expected at least 1, or -1 to repeat for ever")
+        return value
 
 
 class OneShotFields(_Fields):

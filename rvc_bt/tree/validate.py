@@ -2,8 +2,11 @@
 
 Stages: the file's syntax and top level were checked by `include.load_document`; here each node must
 have exactly one known kind key and only the keys that kind takes (structure), composite/decorator
-fields and plug-in params must satisfy their pydantic models (schema), and names must be unique, guard
-`while` entries must be conditions, `selected` must name children (semantics). Every problem is kept.
+fields and plug-in params must satisfy their pydantic models (schema), and names must be well formed
+and unique across the tree and its abort policy, guard `while` entries must be conditions, `selected`
+must name children (semantics). Every problem is kept: below a node whose kind is unknown, the nodes
+are still validated, so one run reports every problem of a file. A value holding an undefined `${...}`
+(`Unresolved`) was reported by the include stage and is skipped here.
 """
 
 from __future__ import annotations
@@ -14,9 +17,12 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from rvc_bt.errors import UsageError
+from rvc_bt.plugins.base import PluginParams
 from rvc_bt.tree.messages import translate
+from rvc_bt.tree.names import duplicate_names, name_problem
 from rvc_bt.tree.registry import Registry, did_you_mean
-from rvc_bt.tree.source import Loc, Problem, YList, YMap
+from rvc_bt.tree.scalars import bool_number_problems
+from rvc_bt.tree.source import Loc, Problem, Unresolved, YList, YMap, describe
 from rvc_bt.tree.spec import KINDS, LEAF_KEYS, Kind, NodeSpec, ParallelFields, snake_case
 
 _KIND_LIST = ", ".join(KINDS)
@@ -54,29 +60,38 @@ def iter_nodes(raw: Any) -> Iterator[YMap]:
 
 
 class Validator:
-    """Walks located nodes, building `NodeSpec`s and appending `Problem`s."""
+    """Walks located nodes, building `NodeSpec`s and appending `Problem`s.
+
+    One validator checks a file's trees (`tree` for the root, then for the abort policy); `check_names`
+    then checks that node names are unique across all of them (they share one name space).
+    """
 
     def __init__(self, registry: Registry, problems: list[Problem]) -> None:
         self.registry = registry
         self.problems = problems
         self._origin = ""  # the include file of the node being validated ("" for the top file)
+        #: Subtrees validated so far, in order: each tree's root spec, and the nodes found below a node
+        #: that has no spec (unknown kind), which must not share names either.
+        self._subtrees: list[NodeSpec] = []
+        self._detached: list[NodeSpec] = []
 
     def add(self, loc: Loc, path: str, message: str) -> None:
         self.problems.append(Problem(loc, path, message))
 
     def tree(self, root: YMap, path: str = "root") -> NodeSpec | None:
-        """Validate the whole tree under `root`; semantic checks included."""
+        """Validate the whole tree under `root` (name uniqueness is `check_names`, over every tree)."""
+        self._detached = []
         spec = self.node(root, path, root.loc)
-        if spec is not None:
-            self._unique_names(spec)
+        self._subtrees.extend([spec, *self._detached] if spec is not None else self._detached)
+        self._detached = []
         return spec
 
     def node(self, raw: Any, path: str, loc: Loc) -> NodeSpec | None:
         """Validate one node and (recursively) what is below it."""
-        if raw is None:
-            return None  # an include that failed, already reported
+        if raw is None or isinstance(raw, Unresolved):
+            return None  # an include that failed, or an undefined ${...}: already reported
         if not isinstance(raw, YMap):
-            self.add(loc, path, f"expected a node mapping with one kind key ({_KIND_LIST}), got {raw!r}")
+            self.add(loc, path, f"expected a node mapping with one kind key ({_KIND_LIST}), got {describe(raw)}")
             return None
         outer = self._origin
         if raw.origin:
@@ -91,10 +106,12 @@ class Validator:
         keys = kind_keys(raw)
         if not keys:
             self._no_kind(raw, path)
+            self._salvage(raw, path)
             return None
         if len(keys) > 1:
             self.add(raw.key_loc(keys[1]), path,
                      f"a node has exactly one kind key, got {' and '.join(repr(k) for k in keys)}")
+            self._salvage(raw, path)
             return None
         kind = KINDS[keys[0]]
         self._unknown_keys(raw, kind, path)
@@ -103,8 +120,10 @@ class Validator:
         name = raw[kind.key]
         if not isinstance(name, str) or not name:
             self.add(raw.value_loc(kind.key), f"{path}.{kind.key}",
-                     f"expected the node name after '{kind.key}:', got {name!r}")
+                     f"expected the node name after '{kind.key}:', got {describe(name)}")
             name = f"<{kind.key} at {raw.loc.line}:{raw.loc.col}>"
+        else:
+            self._check_name(name, raw.value_loc(kind.key), f"{path}.{kind.key}")
         spec = NodeSpec(kind=kind.key, name=name, loc=raw.key_loc(kind.key), path=path,
                         included_from=self._origin)
         spec.fields = self._fields(raw, kind, path)
@@ -119,6 +138,21 @@ class Validator:
         return spec
 
     # --- structure -----------------------------------------------------------------------------------
+
+    def _salvage(self, raw: YMap, path: str) -> None:
+        """Validate the nodes under a node whose kind is unknown or ambiguous: their problems are reported
+        in the same run, and their names still count as taken."""
+        for key in ("while", "children"):
+            items = raw.get(key)
+            if isinstance(items, YList):
+                for i, item in enumerate(items):
+                    self._keep(self.node(item, f"{path}.{key}[{i}]", items.item_loc(i)))
+        if isinstance(raw.get("child"), YMap):
+            self._keep(self.node(raw["child"], f"{path}.child", raw.value_loc("child")))
+
+    def _keep(self, spec: NodeSpec | None) -> None:
+        if spec is not None:
+            self._detached.append(spec)
 
     def _no_kind(self, raw: YMap, path: str) -> None:
         unknown = [key for key in raw if key not in ("name", "params", "children", "child", "while")]
@@ -154,8 +188,9 @@ class Validator:
             self.add(raw.key_loc(kind.key), path, f"{kind.key} needs 'children': a list of at least one node")
             return []
         if not isinstance(items, YList):
-            self.add(raw.value_loc("children"), f"{path}.children",
-                     f"expected a list of nodes, got {items!r}")
+            if not isinstance(items, Unresolved):
+                self.add(raw.value_loc("children"), f"{path}.children",
+                         f"expected a list of nodes, got {describe(items)}")
             return []
         if not items:
             self.add(raw.value_loc("children"), f"{path}.children",
@@ -181,10 +216,12 @@ class Validator:
 
     def _conditions(self, raw: YMap, kind: Kind, path: str) -> list[NodeSpec]:
         items = raw.get("while")
+        if isinstance(items, Unresolved):
+            return []
         if not isinstance(items, YList) or not items:
             loc = raw.value_loc("while") if "while" in raw else raw.key_loc(kind.key)
             self.add(loc, f"{path}.while", f"{kind.key} needs 'while': a non-empty list of condition nodes, "
-                                           f"got {items!r}")
+                                           f"got {describe(items)}")
             return []
         out = []
         for i, item in enumerate(items):
@@ -200,26 +237,43 @@ class Validator:
 
     # --- schema --------------------------------------------------------------------------------------
 
+    def _validated(self, model: type[BaseModel], where: YMap, data: dict[str, Any], path: str,
+                   what: str) -> BaseModel | None:
+        """`data` (the values of `where` that `model` is to check) as `model`; None on any problem, each
+        reported. Booleans and numbers are not interchangeable, as pydantic's lax mode would have them
+        (`duration_s: true` → 1.0)."""
+        mixed, fields = bool_number_problems(model, where, path)
+        self.problems.extend(mixed)
+        try:
+            validated = model.model_validate(data)
+        except ValidationError as exc:
+            self.problems.extend(translate(exc, where, path, model, what, fields))
+            return None
+        return None if mixed else validated
+
     def _fields(self, raw: YMap, kind: Kind, path: str) -> BaseModel | None:
         assert kind.fields is not None
-        wanted = [*kind.fields.model_fields]
-        data = {key: raw[key] for key in wanted if key in raw}
-        try:
-            return kind.fields.model_validate(data)
-        except ValidationError as exc:
-            self.problems.extend(translate(exc, raw, path, kind.fields, "field"))
-            return None
+        data = {key: raw[key] for key in kind.fields.model_fields if key in raw}
+        return self._validated(kind.fields, raw, data, path, "field")
 
     def _leaf(self, raw: YMap, kind: Kind, path: str) -> NodeSpec | None:
         type_name = raw[kind.key]
         type_loc = raw.value_loc(kind.key)
+        if isinstance(type_name, Unresolved):
+            return None
         if not isinstance(type_name, str) or not type_name:
-            self.add(type_loc, f"{path}.{kind.key}", f"expected a registered {kind.key} name, got {type_name!r}")
+            self.add(type_loc, f"{path}.{kind.key}",
+                     f"expected a registered {kind.key} name, got {describe(type_name)}")
             return None
         name = raw.get("name", snake_case(type_name))
         if not isinstance(name, str) or not name:
-            self.add(raw.value_loc("name"), f"{path}.name", f"expected a non-empty node name, got {name!r}")
+            self.add(raw.value_loc("name"), f"{path}.name", f"expected a non-empty node name, got {describe(name)}")
             name = snake_case(type_name)
+        elif "name" in raw:
+            self._check_name(name, raw.value_loc("name"), f"{path}.name")
+        else:
+            self._check_name(name, type_loc, f"{path}.{kind.key}", f" (the default name from {type_name!r}; "
+                                                                   "give the node a 'name:')")
         spec = NodeSpec(kind=kind.key, name=name, loc=raw.key_loc(kind.key), path=path, type_name=type_name,
                         included_from=self._origin)
         try:
@@ -235,12 +289,12 @@ class Validator:
         if params is None:
             params = YMap(raw.loc)
         if not isinstance(params, YMap):
-            self.add(raw.value_loc("params"), f"{path}.params", f"expected a mapping of parameters, got {params!r}")
+            if not isinstance(params, Unresolved):
+                self.add(raw.value_loc("params"), f"{path}.params",
+                         f"expected a mapping of parameters, got {describe(params)}")
             return spec
-        try:
-            spec.params = cls.Params.model_validate(dict(params))
-        except ValidationError as exc:
-            self.problems.extend(translate(exc, params, f"{path}.params", cls.Params, "parameter"))
+        validated = self._validated(cls.Params, params, dict(params), f"{path}.params", "parameter")
+        spec.params = validated if isinstance(validated, PluginParams) else None
         return spec
 
     # --- semantics -----------------------------------------------------------------------------------
@@ -255,9 +309,11 @@ class Validator:
                          "policy success_on_selected needs 'selected': the names of the children that must succeed")
                 return
             names = [child.name for child in spec.children]
+            selected = raw["selected"]
             for i, name in enumerate(fields.selected):
+                if isinstance(selected, YList) and isinstance(selected[i], Unresolved):
+                    continue  # its undefined ${...} is reported
                 if name not in names:
-                    selected = raw["selected"]
                     loc = selected.item_loc(i) if isinstance(selected, YList) else raw.value_loc("selected")
                     self.add(loc, f"{path}.selected[{i}]",
                              f"{name!r} is not a child of {spec.name!r}{did_you_mean(name, names)} "
@@ -266,13 +322,13 @@ class Validator:
             self.add(raw.key_loc("selected"), f"{path}.selected",
                      f"'selected' is only used with policy success_on_selected, not {fields.policy}")
 
-    def _unique_names(self, root: NodeSpec) -> None:
-        seen: dict[str, NodeSpec] = {}
-        for spec in root.walk():
-            first = seen.get(spec.name)
-            if first is None:
-                seen[spec.name] = spec
-                continue
-            hint = " (give one a 'name:')" if spec.kind in ("skill", "condition") else ""
-            self.add(spec.loc, spec.path, f"duplicate node name {spec.name!r} (first at {first.loc}); "
-                                          f"node names must be unique{hint}")
+    def _check_name(self, name: str, loc: Loc, path: str, hint: str = "") -> None:
+        if isinstance(name, Unresolved):
+            return  # its undefined ${...} is reported
+        problem = name_problem(name)
+        if problem is not None:
+            self.add(loc, path, problem + hint)
+
+    def check_names(self) -> None:
+        """Every node name once across all trees validated so far (the tree and its abort policy)."""
+        self.problems.extend(duplicate_names(self._subtrees))
