@@ -265,11 +265,18 @@ def test_a_crossing_found_at_the_search_start_stays_between_its_two_samples() ->
     prior = 50
     start = prior - 10
     height[start - 1], height[start] = 4.0, 4.05  # already below where the search starts, nearly level
+    height[start - 2] = 6.0  # the edge: from 6 (above 5) to 4 (below) between start-2 and start-1
     found = _half_crossing(height, prior, 0.5)
     assert found is not None
     index, level = found
     assert level == 10.0
-    assert start - 1 <= index <= start  # the line through the two samples crosses 5 twenty samples later
+    # on the edge behind the start, not where the line through the two samples below crosses 5 (~20 later)
+    assert index == pytest.approx(start - 2 + 0.5)
+    # A dip under way at the start (a vein under the body) with the tip's edge ahead: the edge ahead.
+    height[start + 1:start + 4] = 10.0
+    height[start + 4:] = 0.0
+    found = _half_crossing(height, prior, 0.5)
+    assert found is not None and found[0] == pytest.approx(start + 3 + 0.5)
 
 
 def test_a_still_defocused_needle_at_home_is_read_frame_after_frame_without_a_fault() -> None:

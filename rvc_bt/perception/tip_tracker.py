@@ -474,16 +474,23 @@ def _half_crossing(height: NDArray[np.float32], prior_index: int, fraction: floa
     if level <= 0:
         return None
     thresh = fraction * level
-    start = max(prior_index - 10, 0)
-    below = np.nonzero(height[start:] < thresh)[0]
-    if below.size == 0:
-        return None
-    i = start + int(below[0])
+    start = max(prior_index - 10, 1)
+    # The first falling edge at or after the start: a sample above the threshold, then one below. A dip
+    # already under way at the start (a vein or shadow under the body) is passed over, not taken for the
+    # edge: a line through two samples that are both below crosses the threshold elsewhere, even far past
+    # the strip. With no falling edge ahead, the height fell before the start: the edge behind it.
+    below = height < thresh
+    falling = np.nonzero(below[start:] & ~below[start - 1:-1])[0]
+    if falling.size:
+        i = start + int(falling[0])
+    else:
+        if not below[start:].any():
+            return None
+        i = start
+        while i > 0 and below[i - 1]:
+            i -= 1
     if i == 0 or i >= n:
         return None
     a, b = float(height[i - 1]), float(height[i])
-    # Between samples i-1 and i. When the search starts already below (i is its first sample and i-1 is
-    # below too), the straight line through them crosses the threshold elsewhere, even far past the strip:
-    # keep the crossing on the segment.
-    frac = min(max((a - thresh) / (a - b), 0.0), 1.0) if a != b else 0.0
+    frac = (a - thresh) / (a - b) if a != b else 0.0
     return (i - 1) + frac, level
