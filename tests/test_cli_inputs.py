@@ -50,6 +50,15 @@ def test_run_refuses_bad_values_before_a_simulator_starts(flags: list[str], word
     assert nothing_starts == []
 
 
+def test_run_refuses_record_together_with_no_record(nothing_starts: list[str],
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:  # argparse's own refusal, exit 2 like ours
+        main(["run", TREE, "--no-record", "--record", "x.mcap"])
+    assert info.value.code == 2
+    assert "argument --record: not allowed with argument --no-record" in capsys.readouterr().err
+    assert nothing_starts == []
+
+
 @pytest.mark.parametrize(("argv", "words"), [
     (["mpc", "--procedures", "0"], "--procedures 0"),
     (["mpc", "--horizon", "0"], "--horizon 0"),

@@ -79,3 +79,15 @@ def test_the_guard_halts_the_plugin_skill_when_the_budget_runs_out(site: Path, t
     result = run(site, "run_tree.py", str(tree))
     assert result.returncode == 1
     assert result.stdout.strip() == "status=FAILURE ticks=3 counts={'counter': 2} stops=['counter: INVALID']"
+
+
+def test_the_example_plugins_run_in_the_real_executive_on_the_simulator(site: Path, tmp_path: Path) -> None:
+    """What docs/executive.md calls a complete package works with `rvc-bt run`, not only with a test context."""
+    out = tmp_path / "run.json"
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    result = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "--log-level", "warning", "run", "trees/count.yaml",
+                             "--no-record", "--json", str(out)], capture_output=True, text=True, timeout=180,
+                            env=env, check=False, cwd=PKG)
+    summary = json.loads(out.read_text())
+    assert summary["status"] == "success", result.stdout + result.stderr  # the tree succeeded (no puncture: exit 1)
+    assert "needs" not in result.stderr

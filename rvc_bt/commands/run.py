@@ -34,9 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion", help="embedded simulator only: eye motion AMPLITUDE_UM,FREQ_HZ")
     parser.add_argument("--max-duration", type=float, default=60.0, help="time budget in seconds (default 60)")
     parser.add_argument("--json", type=Path, help="write the run summary as JSON to this file")
-    parser.add_argument("--record", type=Path, metavar="F",
-                        help="record the trial to this MCAP file (default: recordings/TREE_seedN_TIME.mcap)")
-    parser.add_argument("--no-record", action="store_true", help="do not record the trial")
+    recording = parser.add_mutually_exclusive_group()  # both at once: which one did the user mean?
+    recording.add_argument("--record", type=Path, metavar="F",
+                           help="record the trial to this MCAP file (default: recordings/TREE_seedN_TIME.mcap)")
+    recording.add_argument("--no-record", action="store_true", help="do not record the trial")
     parser.add_argument("--console", type=int, nargs="?", const=8080, metavar="PORT",
                         help="also serve the web console on 127.0.0.1:PORT (default 8080) for this trial")
     add_transport_arguments(parser)

@@ -6,6 +6,8 @@ from rvc_bt.plugins.base import Condition
 
 
 class ContactDetected(Condition):
+    """Holds once the NCC contact detector has fired during the last lowering."""
+
     def check(self) -> tuple[bool, str]:
         if self.context.shared.get("contact_detected"):
             return True, "contact detected"

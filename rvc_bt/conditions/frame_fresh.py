@@ -12,6 +12,8 @@ class FrameFreshParams(PluginParams):
 
 
 class FrameFresh(Condition):
+    """Holds while the newest camera frame is no older than `max_age_ms` (robot clock)."""
+
     Params = FrameFreshParams
     params: FrameFreshParams
 

@@ -13,6 +13,8 @@ class InsertionWithinParams(PluginParams):
 
 
 class InsertionWithin(Condition):
+    """Holds while the depth inserted since the insertion started stays within `max_depth_um`."""
+
     Params = InsertionWithinParams
     params: InsertionWithinParams
     requires = ("robot", "model")

@@ -6,6 +6,8 @@ from rvc_bt.plugins.base import Condition
 
 
 class PunctureDetected(Condition):
+    """Holds once the puncture CNN has confirmed a puncture during the last insertion."""
+
     def check(self) -> tuple[bool, str]:
         p = self.context.perception
         if self.context.shared.get("puncture_detected") or p.puncture_detected:

@@ -13,6 +13,8 @@ class RCMWithinParams(PluginParams):
 
 
 class RCMWithin(Condition):
+    """Holds while the needle shaft passes through the trocar point within tolerance (kinematics)."""
+
     Params = RCMWithinParams
     params: RCMWithinParams
     requires = ("robot", "model")

@@ -12,6 +12,8 @@ class RobotOKParams(PluginParams):
 
 
 class RobotOK(Condition):
+    """Holds while the robot's state is fresh and no e-stop has stopped it."""
+
     Params = RobotOKParams
     params: RobotOKParams
     requires = ("robot",)

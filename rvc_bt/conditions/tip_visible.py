@@ -12,6 +12,8 @@ class TipVisibleParams(PluginParams):
 
 
 class TipVisible(Condition):
+    """Holds while the tip tracker sees the needle tip with at least the given confidence."""
+
     Params = TipVisibleParams
     params: TipVisibleParams
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import py_trees
 
@@ -22,7 +23,7 @@ class Robot:
 @dataclass
 class Context:
     robot: Robot = field(default_factory=Robot)
-    counts: dict[str, int] = field(default_factory=dict)
+    shared: dict[str, Any] = field(default_factory=dict)
 
 
 def main(path: str) -> int:
@@ -36,7 +37,8 @@ def main(path: str) -> int:
         ticks += 1
         if tree.root.status != py_trees.common.Status.RUNNING:
             break
-    print(f"status={tree.root.status.value} ticks={ticks} counts={context.counts} stops={context.robot.stops}")
+    counts = context.shared.get("ticks", {})
+    print(f"status={tree.root.status.value} ticks={ticks} counts={counts} stops={context.robot.stops}")
     return 0 if tree.root.status == py_trees.common.Status.SUCCESS else 1
 
 

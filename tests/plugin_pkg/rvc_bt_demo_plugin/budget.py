@@ -1,4 +1,5 @@
-"""TickBudget: a condition that holds while `context.tick` is below `max_ticks`."""
+"""TickBudget: a condition that holds while the ticks counted in `context.shared["ticks"]` stay below
+`max_ticks`."""
 
 from __future__ import annotations
 
@@ -15,9 +16,9 @@ class TickBudget(Condition):
     """Holds while fewer than `max_ticks` ticks have passed."""
 
     Params = TickBudgetParams
-    requires = ("counts",)
+    requires = ("shared",)
 
     def check(self) -> tuple[bool, str]:
         assert isinstance(self.params, TickBudgetParams)
-        used = sum(self.context.counts.values())
+        used = sum(self.context.shared.get("ticks", {}).values())
         return used < self.params.max_ticks, f"{used}/{self.params.max_ticks} ticks"
