@@ -20,6 +20,7 @@ from rvc_bt.errors import UsageError
 from rvc_bt.executive.context import Context
 from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.executive.goal_picker import on_a_vein, pick_goal
+from rvc_bt.executive.heap import fix_mmap_threshold
 from rvc_bt.executive.mpc_prepare import PrepareMpc
 from rvc_bt.executive.perception_pipeline import PerceptionPipeline
 from rvc_bt.executive.robot_link import RobotLink
@@ -92,6 +93,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
     """Run one trial (blocks until the tree ends); the embedded simulator is stopped in every case."""
     from rvc_bt.devices.embedded_sim import free_loopback_endpoint, start_simulator, stop_simulator
 
+    fix_mmap_threshold()  # frames freed go back to the OS: flat memory over many trials (heap.py)
     trial_id = bind_trial()
     sim_proc: subprocess.Popen[str] | None = None
     transport = options.transport
