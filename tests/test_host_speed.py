@@ -47,5 +47,8 @@ def test_a_shared_machine_is_named_only_above_the_thresholds() -> None:
     assert shared_machine_notes(None, None) == []
     [others] = shared_machine_notes(0.86, 0.0)
     assert "other processes kept 0.86 of a core busy" in others
+    assert shared_machine_notes(0.0, 0.0, (19.0, 20.5)) == []  # within 20 %
+    [drift] = shared_machine_notes(0.0, 0.0, (21.7, 32.0))  # measured on 2026-12-17, nothing else running
+    assert "21.7 ms before the runs and 32.0 ms after" in drift
     [steal] = shared_machine_notes(0.0, 0.12)
     assert "hypervisor took 12 %" in steal

@@ -318,14 +318,24 @@ OTHERS_NOTE_CORES = 0.25  # other processes above this share of a core: the fact
 STEAL_NOTE_SHARE = 0.05  # hypervisor steal above this share of CPU time: the same, one level down
 
 
-def shared_machine_notes(other_cores: float | None, steal_share: float | None) -> list[str]:
-    """What to tell the reader when the runs shared the machine (with other processes, or the VM's host)."""
+HOST_DRIFT_NOTE = 0.2  # the host reference's Python loop this much slower or faster after the runs
+
+
+def shared_machine_notes(other_cores: float | None, steal_share: float | None,
+                         loop_ms: tuple[float, float] | None = None) -> list[str]:
+    """What to tell the reader when the runs shared the machine (with other processes, or the VM's host), or
+    when the host itself ran at another speed after the runs than before (`loop_ms`: the host reference's
+    Python loop before and after; a VM's host can slow it by half with no steal to show for it)."""
     notes = []
     if other_cores is not None and other_cores > OTHERS_NOTE_CORES:
         notes.append(f"other processes kept {other_cores:.2f} of a core busy during the runs: this factor "
                      f"measures a shared machine (run it with nothing else running to measure the simulator)")
     if steal_share is not None and steal_share > STEAL_NOTE_SHARE:
         notes.append(f"the hypervisor took {100 * steal_share:.0f} % of the CPU time for other machines")
+    if loop_ms is not None and min(loop_ms) > 0 and max(loop_ms) / min(loop_ms) > 1.0 + HOST_DRIFT_NOTE:
+        before, after = loop_ms
+        notes.append(f"the host ran the same Python loop in {before:.1f} ms before the runs and {after:.1f} ms "
+                     f"after: its speed changed while measuring (compare factors only at like host references)")
     return notes
 
 

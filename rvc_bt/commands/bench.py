@@ -118,7 +118,9 @@ def run(args: argparse.Namespace) -> int:
             f"{when}: Python loop {ref['python_loop_ms']:.1f} ms, OpenCV frame pass "
             f"{ref['opencv_frame_pass_ms']:.3f} ms" for when, ref in host.items())
             + " (lower is faster; compare between runs and hosts)")
-        for line in shared_machine_notes(others, steal):
+        loops = (host["before"]["python_loop_ms"], host["after"]["python_loop_ms"])
+        summary["notes"] = shared_machine_notes(others, steal, loops)  # in the JSON as well
+        for line in summary["notes"]:
             print(f"  note: {line}")
         ok = True  # a measurement: the verdict is printed and in the JSON (a busy host swings it)
     elif args.which == "trials":
