@@ -8,6 +8,7 @@ import json
 import math
 import os
 import stat
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -57,8 +58,16 @@ def test_a_path_under_a_file_fails_with_the_path_named(tmp_path: Path, capsys: p
     assert json.loads(capsys.readouterr().err) == {"k": [1, 2]}
 
 
-def test_devices_are_written_directly() -> None:
-    write_summary("--json", Path("/dev/null"), {"k": 1})  # no temporary file next to /dev/null, no rename
+def test_a_fifo_is_written_directly_and_nothing_is_left_beside_it(tmp_path: Path) -> None:
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    received: list[str] = []
+    reader = threading.Thread(target=lambda: received.append(fifo.read_text()), daemon=True)
+    reader.start()
+    write_summary("--json", fifo, {"k": 1, "x": math.nan})  # a rename onto a FIFO would replace it by a file
+    reader.join(timeout=10)
+    assert json.loads(received[0]) == {"k": 1, "x": None}
+    assert [p.name for p in tmp_path.iterdir()] == ["pipe"] and fifo.is_fifo()
 
 
 def test_the_cli_reports_a_failed_summary_write_after_the_bench_without_a_traceback(
