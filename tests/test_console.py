@@ -107,6 +107,16 @@ def test_status_reports_robot_mode_estop_and_frame_header() -> None:
     json.dumps(status)  # JSON-ready
 
 
+def test_status_reports_how_old_the_newest_snapshot_is() -> None:
+    state = ConsoleState()
+    assert state.status()["snapshot_age_s"] is None  # the page shows "no trial", not a stalled one
+    state.on_snapshot(_snapshot("a", 1.0))
+    first = state.status()["snapshot_age_s"]
+    time.sleep(0.05)
+    later = state.status()["snapshot_age_s"]
+    assert 0.0 <= first < later  # grows while the executive publishes nothing (the page: "no snapshot for N s")
+
+
 # ---------------------------------------------------------------------------------------------- HTTP + Zenoh
 
 

@@ -2,7 +2,8 @@
 
 Routes:
   GET  /                 the page (static/index.html); /static/<file> its script and style
-  GET  /stream.mjpg      the live microscope feed, multipart MJPEG (newest frame only: a slow client skips)
+  GET  /stream.mjpg      the live microscope feed, multipart MJPEG (newest frame only: a slow client skips;
+                         each part is completed as soon as it is sent, so the last frame of a trial shows)
   GET  /frame.jpg        the newest frame as one JPEG (X-Frame-Seq header); 503 before the first frame
   GET  /events           server-sent events: `status` (tree snapshot, robot mode, e-stop, frame header)
                          on every change and `history` (score/tip points since the last event)
@@ -34,6 +35,10 @@ _log = get_logger("console.http")
 STATIC_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                 ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml"}
 BOUNDARY = "rvcframe"
+# Opens a part: the delimiter and the part's headers. Chromium shows a part only once the next part's headers
+# have arrived, so this goes out right after each frame's data, not before the next frame. The length and seq of
+# a frame are not known then, so the parts carry no Content-Length (the boundary delimits them, RFC 2046).
+_PART_OPEN = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\n\r\n".encode("ascii")
 MAX_BODY_BYTES = 4096
 
 
@@ -112,6 +117,13 @@ class ConsoleHandler(BaseHTTPRequestHandler):
         self._send(HTTPStatus.OK, jpeg[1], "image/jpeg", {"X-Frame-Seq": str(jpeg[0]), "Cache-Control": "no-store"})
 
     def _mjpeg(self) -> None:
+        """Stream each new frame as one multipart part, completed at once by the next part's opening.
+
+        A browser shows a part only when the next part's headers arrive: with the boundary written only before
+        each frame, the page would show frame N when frame N+1 comes and never the last frame of a trial (the
+        feed then stays black and the page never finishes loading). The newest frame held goes out at once on
+        connect, so a client that connects after the frames stopped still gets it whole.
+        """
         state = self.server.state
         self.send_response(HTTPStatus.OK)
         self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
@@ -119,8 +131,10 @@ class ConsoleHandler(BaseHTTPRequestHandler):
         self.send_header("Connection", "close")
         self.end_headers()
         self.close_connection = True
-        seq = -1
+        seq = -1  # no frame has seq -1: the newest one held is sent first
         try:
+            self.wfile.write(_PART_OPEN)
+            self.wfile.flush()
             while not self.server.stopping.is_set():
                 if state.wait_frame(seq, 0.5) is None:
                     continue
@@ -128,10 +142,7 @@ class ConsoleHandler(BaseHTTPRequestHandler):
                 if jpeg is None:
                     continue
                 seq, data = jpeg
-                self.wfile.write(f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(data)}\r\n"
-                                 f"X-Frame-Seq: {seq}\r\n\r\n".encode("ascii"))
-                self.wfile.write(data)
-                self.wfile.write(b"\r\n")
+                self.wfile.write(data + b"\r\n" + _PART_OPEN)
                 self.wfile.flush()
         except (BrokenPipeError, ConnectionResetError, TimeoutError):
             return  # the page went away

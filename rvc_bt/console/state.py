@@ -59,6 +59,7 @@ class ConsoleState:
         self._jpeg: tuple[int, bytes] | None = None  # (seq, bytes) of the newest encoded frame
         self._jpeg_lock = threading.Lock()
         self._snapshot: dict[str, Any] | None = None
+        self._snapshot_received_s: float | None = None  # monotonic: the page tells a stalled trial by it
         self._robot: RobotState | None = None
         self._estop: EStop | None = None
         self._history: deque[dict[str, Any]] = deque(maxlen=history_points)
@@ -87,6 +88,7 @@ class ConsoleState:
                 self._history.clear()
                 self._trial_id = trial if isinstance(trial, str) else None
             self._snapshot = data
+            self._snapshot_received_s = time.monotonic()
             raw = data.get("entries")
             entries: dict[str, Any] = raw if isinstance(raw, dict) else {}
             stamp = _finite(data.get("stamp_s"))
@@ -168,16 +170,23 @@ class ConsoleState:
             return self._history_base + len(self._history), points, reset
 
     def status(self) -> dict[str, Any]:
-        """Everything but frames and history, JSON-ready: what the page's side panels show."""
+        """Everything but frames and history, JSON-ready: what the page's side panels show.
+
+        `snapshot_age_s` (seconds since the newest snapshot arrived) lets the page say a trial stalled or
+        ended when the executive stops publishing without a final `ended` snapshot.
+        """
         with self._cond:
             frame, snapshot, robot, estop = self._frame, self._snapshot, self._robot, self._estop
-            age = None if self._frame_received_s is None else time.monotonic() - self._frame_received_s
+            now = time.monotonic()
+            age = None if self._frame_received_s is None else now - self._frame_received_s
+            snapshot_age = None if self._snapshot_received_s is None else now - self._snapshot_received_s
             out: dict[str, Any] = {
                 "frame": None if frame is None else {
                     "seq": frame.seq, "stamp_s": frame.stamp_s, "width": frame.width, "height": frame.height,
                     "px_per_mm": frame.px_per_mm, "age_s": age},
                 "frames_received": self.frames_received,
                 "snapshot": snapshot,
+                "snapshot_age_s": snapshot_age,
                 "robot": None if robot is None else {"mode": robot.mode, "stamp_s": robot.stamp_s,
                                                      "seq": robot.seq},
                 "estop": None if estop is None else {"engaged": estop.engaged, "source": estop.source,

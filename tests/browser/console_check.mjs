@@ -4,6 +4,10 @@
 //       click original-frame pixel (U, V), then wait until tree node NODE (default navigate) has finished
 //   node console_check.mjs --url URL --shots DIR estop
 //       engage the e-stop, reset it, abort, reset again
+//   node console_check.mjs --url URL --shots DIR page CASES.json
+//       load (and reload) the page while no new frame comes, then render each case's snapshot (the live
+//       event stream closed first) and read back what the page shows: banners, badges, goal line, entries,
+//       trees. CASES.json: [{"name": N, "status": {...fields over the live status...}}, ...]
 //
 // Prints one JSON object on stdout (what tests/test_console.py asserts on); screenshots go to DIR.
 import { chromium } from "playwright-core";
@@ -24,9 +28,10 @@ function parse(argv) {
     else if (a === "--until") out.until = argv[++i];
     else if (a === "goal") { out.mode = "goal"; out.goal = argv[++i].split(",").map(Number); }
     else if (a === "estop") out.mode = "estop";
+    else if (a === "page") { out.mode = "page"; out.cases = JSON.parse(fs.readFileSync(argv[++i], "utf-8")); }
     else throw new Error(`unknown argument ${a}`);
   }
-  if (!out.url || !out.mode) throw new Error("usage: --url URL [--shots DIR] goal U,V | estop");
+  if (!out.url || !out.mode) throw new Error("usage: --url URL [--shots DIR] goal U,V | estop | page CASES.json");
   return out;
 }
 
@@ -55,6 +60,54 @@ async function nodeStatus(page, name) {
   }, name);
 }
 
+// What the page shows, as text: what tests assert on (the page's own words, not its internals).
+async function readPage(page) {
+  return page.evaluate(() => {
+    const text = (id) => (document.getElementById(id) ? document.getElementById(id).textContent : null);
+    const cls = (id) => (document.getElementById(id) ? document.getElementById(id).className : null);
+    const entries = {};
+    for (const row of document.getElementById("entries").rows) entries[row.cells[0].textContent] = row.cells[1].textContent;
+    const sections = [...document.querySelectorAll("#tree .tree-section")].map((sec) => ({
+      title: sec.querySelector("h3") ? sec.querySelector("h3").textContent : null,
+      rows: [...sec.querySelectorAll("li")].map((li) => ({ status: li.className, text: li.querySelector(".row").textContent })),
+      note: sec.querySelector(".malformed") ? sec.querySelector(".malformed").textContent : null,
+    }));
+    const banners = [...document.querySelectorAll("#banners .banner")].map((b) => ({ text: b.textContent, cls: b.className }));
+    const img = document.getElementById("mjpeg");
+    return { readyState: document.readyState, naturalWidth: img.naturalWidth, framesDrawn: window.rvcConsole.framesDrawn,
+             goalInfo: text("goal-info"), trialState: { text: text("trial-state"), cls: cls("trial-state") },
+             trial: text("trial"), entries, sections, banners };
+  });
+}
+
+async function pageCases(page, opt, shot, result) {
+  await waitFor(page, () => window.rvcConsole.framesDrawn > 0 && window.rvcConsole.status
+                 && window.rvcConsole.status.snapshot, null, 15, "the newest frame and snapshot after loading");
+  result.loaded = await readPage(page);
+  const loadStarted = Date.now();
+  await page.reload({ timeout: 15000 });  // a reload while no frame comes must finish too
+  result.reloadMs = Date.now() - loadStarted;
+  await waitFor(page, () => window.rvcConsole.framesDrawn > 0 && window.rvcConsole.status
+                 && window.rvcConsole.status.snapshot, null, 15, "the newest frame and snapshot after a reload");
+  result.live = await readPage(page);
+  await shot("page-live");
+  result.cases = {};
+  // From here on only the cases render (the page keeps its EventSource in rvcConsole.events).
+  await page.evaluate(() => window.rvcConsole.events.close());
+  const live = await page.evaluate(() => window.rvcConsole.status);
+  for (const c of opt.cases) {  // one case that throws in the page is recorded and does not hide the others
+    let renderError = null;
+    try {
+      await page.evaluate((s) => window.rvcConsole.renderStatus(s), { ...live, ...c.status });
+    } catch (err) {
+      renderError = String(err.message || err).split("\n")[0];
+    }
+    await page.waitForTimeout(100);  // a frame or two of drawFeed with this status
+    result.cases[c.name] = { ...(await readPage(page)), renderError };
+    await shot(`page-${c.name}`);
+  }
+}
+
 async function waitFor(page, fn, arg, timeoutS, what) {
   try {
     await page.waitForFunction(fn, arg, { timeout: timeoutS * 1000, polling: 100 });
@@ -75,10 +128,17 @@ async function main() {
   page.on("dialog", (d) => d.accept());  // the e-stop reset asks for confirmation
   const result = { mode: opt.mode, consoleErrors };
   try {
-    await page.goto(opt.url);
-    await waitFor(page, () => window.rvcConsole.framesDrawn > 10 && window.rvcConsole.status
-                   && window.rvcConsole.status.snapshot, null, 60, "frames and a tree snapshot");
-    result.canvas = await canvasStats(page);
+    if (opt.mode === "page") {
+      const loadStarted = Date.now();
+      await page.goto(opt.url, { timeout: 15000 });  // "load": the feed must not hold the page loading
+      result.loadMs = Date.now() - loadStarted;
+      await pageCases(page, opt, shot, result);
+    } else {
+      await page.goto(opt.url);
+      await waitFor(page, () => window.rvcConsole.framesDrawn > 10 && window.rvcConsole.status
+                     && window.rvcConsole.status.snapshot, null, 60, "frames and a tree snapshot");
+      result.canvas = await canvasStats(page);
+    }
     if (opt.mode === "goal") {
       await waitFor(page, () => {
         const s = window.rvcConsole.status;
@@ -108,7 +168,7 @@ async function main() {
       result.until = await nodeStatus(page, opt.until);
       result.trajectoryPoints = await page.evaluate(() => window.rvcConsole.history.filter((p) => p.tip).length);
       await shot("3-arrived");
-    } else {
+    } else if (opt.mode === "estop") {
       await shot("1-before-estop");
       await page.click("#estop");
       await waitFor(page, () => {
