@@ -53,7 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     cam.add_argument("--fps", type=float, help="request this frame rate from the device (read back)")
     cam.add_argument("--width", type=int, help="request this width from the device (read back)")
     cam.add_argument("--height", type=int, help="request this height from the device (read back)")
-    cam.add_argument("--max-rate-hz", type=float, help="cap the publish rate (file sources read unpaced)")
+    cam.add_argument("--max-rate-hz", type=float,
+                     help="cap the publish rate (a video file: publish at this rate instead of its own)")
+    cam.add_argument("--loop", action="store_true",
+                     help="a video file: start it again at its end (default: stop there, exit 0)")
     cam.add_argument("--reconnect-max-s", type=float, default=2.0, help="longest back-off between retries")
     cam.add_argument("--reconnect-attempts", type=int, help="give up after N failed retries (default never)")
 
@@ -105,7 +108,7 @@ def _run(args: argparse.Namespace, stop: threading.Event) -> int:
         session = open_session(transport)
         try:
             publisher = CameraPublisher(session, keys, camera, jpeg_quality=args.jpeg_quality,
-                                        backoff=backoff, max_rate_hz=args.max_rate_hz)
+                                        backoff=backoff, max_rate_hz=args.max_rate_hz, loop=args.loop)
             _ready("camera", keys)
             publisher.run(stop)
         finally:

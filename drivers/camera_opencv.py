@@ -2,7 +2,9 @@
 
 `OpenCVCamera` is the device (cv2.VideoCapture: a device index, a video file or a GStreamer pipeline) with
 the lerobot-style lifecycle; `CameraPublisher` puts its frames on Zenoh and reconnects, with a bounded
-back-off, when the device drops (end of a file counts as a drop).
+back-off, when a device or pipeline drops. A video file is not a device that drops: its frames go out at
+the file's frame rate (or `max_rate_hz`), and at its end the publisher stops (or, with `loop`, starts the
+file again); `drivers replay` is the file player with the more exact schedule.
 
 What a device delivers is made into the configured encoding (bgr8 HxWx3 or mono8 HxW, uint8) by
 `to_encoding`, frame by frame:
@@ -51,6 +53,10 @@ PixelEncoding = Literal["bgr8", "mono8"]
 
 class BadFrameError(RvcError, ValueError):
     """One frame from the device that cannot be made into the configured encoding; the next may be fine."""
+
+
+class EndOfFileError(DeviceError):
+    """A video-file source has no more frames (not a drop: reopening it would only start it again)."""
 
 
 def to_encoding(image: np.ndarray, encoding: PixelEncoding,
@@ -162,6 +168,12 @@ class OpenCVCamera:
         return f"OpenCVCamera({self.config.source!r})"
 
     @property
+    def is_file(self) -> bool:
+        """Whether the source is a video file (an existing path), not a device index or a pipeline."""
+        source = self.config.source
+        return isinstance(source, str) and Path(source).is_file()
+
+    @property
     def is_connected(self) -> bool:
         """Whether the capture is open."""
         return self._cap is not None and self._cap.isOpened()
@@ -209,13 +221,16 @@ class OpenCVCamera:
         """Block for the next frame, in the configured encoding (bgr8 HxWx3 or mono8 HxW, uint8).
 
         Raises:
-            DeviceError: the device gave no frame (dropped, end of file, not connected).
+            EndOfFileError: a video-file source has no more frames.
+            DeviceError: the device gave no frame (dropped, not connected).
             BadFrameError: it gave one that cannot be converted (see the module); the next may be fine.
         """
         if self._cap is None:
             raise DeviceError(f"{self} is not connected: call connect() first")
         ok, image = self._cap.read()
         if not ok or image is None:
+            if self.is_file:
+                raise EndOfFileError(f"{self}: end of file")
             raise DeviceError(f"{self}: read failed (device dropped or end of file)")
         try:
             return to_encoding(image, self.config.encoding, self._note_conversion)
@@ -299,11 +314,18 @@ class Backoff:
 
 
 class CameraPublisher:
-    """Publish an OpenCV camera's frames on `keys.frame` and serve CameraInfo on `keys.camera_info`."""
+    """Publish an OpenCV camera's frames on `keys.frame` and serve CameraInfo on `keys.camera_info`.
+
+    A device or pipeline source publishes as fast as it delivers (at most `max_rate_hz`) and reconnects
+    when it drops. A video-file source publishes at the file's frame rate (`max_rate_hz` instead, when
+    given) and at the end of the file stops, or with `loop` starts it again (`seq` goes on counting).
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys, camera: OpenCVCamera, *,
                  jpeg_quality: int | None = None, backoff: Backoff | None = None,
-                 max_rate_hz: float | None = None) -> None:
+                 max_rate_hz: float | None = None, loop: bool = False) -> None:
+        self.loop = loop
+        self.loops = 0
         self.session = session
         self.keys = keys
         self.camera = camera
@@ -317,27 +339,41 @@ class CameraPublisher:
         self._warn_bad = RateLimitedLog(_log)
 
     def camera_info(self) -> CameraInfo:
-        """What the camera is now: actual size and rate (configured or 30 Hz when the device says none)."""
+        """What the camera is now: actual size and rate (configured or 30 Hz when the device says none;
+        a file: the rate its frames go out at)."""
         cfg = self.camera.config
         width, height = self.camera.actual_size or (cfg.width or 0, cfg.height or 0)
-        fps = self.camera.actual_fps or cfg.fps or 30.0
+        fps = self._file_rate_hz() if self.camera.is_file else self.camera.actual_fps or cfg.fps or 30.0
         if width < 1 or height < 1:
             raise DeviceError(f"{self.camera}: size unknown (not connected yet)")
         return CameraInfo(width=width, height=height, px_per_mm=cfg.px_per_mm, frame_rate_hz=fps,
                           name=cfg.name)
 
+    def _file_rate_hz(self) -> float:
+        """The rate a file source's frames go out at: `max_rate_hz` when given, else the file's own
+        frame rate (30 Hz when the file states none)."""
+        return self.max_rate_hz or self.camera.actual_fps or self.camera.config.fps or 30.0
+
+    def _period_s(self) -> float:
+        """Seconds between published frames: a file's own pace, a device's rate cap, or 0 (no wait)."""
+        if self.camera.is_file:
+            return 1.0 / self._file_rate_hz()
+        return 1.0 / self.max_rate_hz if self.max_rate_hz else 0.0
+
     def run(self, stop: threading.Event, max_frames: int | None = None) -> int:
-        """Publish until `stop` is set or `max_frames` are out; blocks. Returns the frames published.
+        """Publish until `stop` is set, `max_frames` are out, or a file source ends (without `loop`);
+        blocks. Returns the frames published.
 
         A bad frame (see the module) is counted in `bad_frames` and skipped; it never ends the run.
 
         Raises:
-            DeviceError: the first connection fails, or reconnection gave up after `max_attempts`.
+            DeviceError: the first connection fails, reconnection gave up after `max_attempts`, or a
+                looping file cannot be reopened.
         """
         self.camera.connect()
         queryable = serve(self.session, self.keys.camera_info, self.camera_info)
         publisher = TypedPublisher(self.session, self.keys.frame)
-        period_s = 1.0 / self.max_rate_hz if self.max_rate_hz else 0.0
+        period_s = self._period_s()
         next_s = time.monotonic()
         try:
             while not stop.is_set() and (max_frames is None or self.published < max_frames):
@@ -345,6 +381,10 @@ class CameraPublisher:
                     image = self.camera.read()
                 except BadFrameError as exc:
                     self._skip(exc)
+                    continue
+                except EndOfFileError:
+                    if not self._rewind():
+                        break
                     continue
                 except DeviceError as exc:
                     _log.warning("camera dropped", source=str(self.camera.config.source), error=str(exc))
@@ -361,7 +401,7 @@ class CameraPublisher:
                     self._skip(exc)
                     continue
                 self.published += 1
-                if period_s:  # a rate cap, e.g. for a file source that reads as fast as it decodes
+                if period_s:  # a file's pace or a rate cap (a file reads as fast as it decodes)
                     next_s = max(next_s + period_s, time.monotonic())
                     stop.wait(next_s - time.monotonic())
         finally:
@@ -371,6 +411,23 @@ class CameraPublisher:
             _log.info("camera publisher stopped", source=str(self.camera.config.source),
                       published=self.published, reconnects=self.reconnects, bad_frames=self.bad_frames)
         return self.published
+
+    def _rewind(self) -> bool:
+        """End of a file source: True after reopening it (`loop`), False to stop (logged either way).
+
+        Raises:
+            DeviceError: the file cannot be opened again.
+        """
+        source = str(self.camera.config.source)
+        if not self.loop:
+            _log.info("camera end of file: stopping (pass --loop to play it again)", source=source,
+                      published=self.published)
+            return False
+        self.camera.disconnect()
+        self.camera.connect()
+        self.loops += 1
+        _log.info("camera looped", source=source, loops=self.loops, published=self.published)
+        return True
 
     def _skip(self, exc: Exception) -> None:
         """Count a frame that could not be published and go on with the next (a warning at most each second)."""

@@ -44,6 +44,9 @@ class VideoReplayConfig:
     wait_for_subscriber_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if Path(self.path).suffix.lower() == ".mcap":
+            raise UsageError(f"replay: {str(self.path)!r} is an rvc-bt recording (MCAP), not a video file: "
+                             f"republish it with `rvc-bt replay {self.path}`")
         if not Path(self.path).is_file():
             raise UsageError(f"replay: video file {str(self.path)!r} not found")
         if not (math.isfinite(self.px_per_mm) and self.px_per_mm > 0):

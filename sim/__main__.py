@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from rvc_bt.cli import take_negative_values
 from rvc_bt.commands.sim import DEFAULT_LISTEN, HELP, add_arguments, parse_motion
 from rvc_bt.errors import RvcError, UsageError
 from rvc_bt.log import configure_logging
@@ -15,6 +16,7 @@ from rvc_bt.transport.session import TransportConfig
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse flags, run the device until SIGINT/SIGTERM; exit 0 clean, 2 bad input, 1 device failure."""
     parser = argparse.ArgumentParser(prog="python -m sim", description=HELP)
+    take_negative_values(parser)
     parser.add_argument("--log-format", choices=("auto", "console", "json"), default="auto")
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
     add_arguments(parser)

@@ -4,8 +4,10 @@ What a real robot controller does below the wire: one control step of command la
 velocity / acceleration limits enforced by clipping (and counted), malformed or out-of-order commands
 rejected (and counted), a safe stop when the active command's deadline passes, a latched e-stop, and
 command ownership: the first sender of a session owns the robot; commands from any other sender are
-rejected, counted and logged until the owner has been silent past `owner_timeout_s` or is released
-(`release_ownership()`, or the explicit e-stop reset).
+rejected, counted and logged until the owner has been silent past `owner_timeout_s` — of device time
+or of wall-clock (monotonic) time, whichever lapses first — or is released (`release_ownership()`, or
+the explicit e-stop reset). The wall-clock rule matters in lockstep, where the device clock only
+advances on the owner's commands: an owner that stops stepping would otherwise hold the robot forever.
 Kinematics come from the same URDF the device serves, through the executive's Pinocchio `RobotModel`.
 Not the place for tissue contact (sim/tissue.py) or for Zenoh (sim/server.py).
 """
@@ -14,7 +16,8 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -36,7 +39,7 @@ from sim.robot_description import (
 Array = NDArray[np.float64]
 RobotMode = Literal["ok", "stopped", "estopped"]
 CONTROL_PERIOD_S = 1.0 / 60.0
-OWNER_TIMEOUT_S = 0.5  # device time an owner may stay silent before another sender may take over
+OWNER_TIMEOUT_S = 0.5  # device or wall time an owner may stay silent before another sender may take over
 _FOREIGN_LOG_EVERY = 60  # log the first foreign command of a sender, then every 60th
 _log = get_logger("sim.robot")
 
@@ -101,7 +104,10 @@ class SimRobot:
     """Joint-velocity-controlled robot integrated at the control period; not thread-safe (one owner)."""
 
     def __init__(self, spec: NeedleRobotSpec | None = None, dt_s: float = CONTROL_PERIOD_S,
-                 owner_timeout_s: float = OWNER_TIMEOUT_S) -> None:
+                 owner_timeout_s: float = OWNER_TIMEOUT_S,
+                 monotonic_s: Callable[[], float] = time.monotonic) -> None:
+        """`monotonic_s` is the wall clock of the ownership timeout (a test passes a fake one)."""
+        self._monotonic_s = monotonic_s
         self.spec = spec or NeedleRobotSpec()
         self.description = sim_description(self.spec)
         self.model = RobotModel(self.description)
@@ -126,6 +132,7 @@ class SimRobot:
         self.limits = LimitCounters()
         self.owner: str | None = None
         self._owner_seen_s = -math.inf  # device time (of the last step) when the owner was last accepted
+        self._owner_seen_wall_s = -math.inf  # monotonic wall time of the same
         self._now_s = 0.0  # start time of the last step: the device clock that submit() reads
         self._foreign_by_sender: dict[str, int] = {}
         self._pending: _Accepted | None = None
@@ -167,16 +174,22 @@ class SimRobot:
             self.rejected_commands += 1
             return False
         if takeover:
-            if self.owner is not None:
-                _log.warning("robot ownership taken over", previous_owner=self.owner, owner=sender,
-                             silent_s=round(self._now_s - self._owner_seen_s, 3))
-            else:
-                _log.info("robot owned", owner=sender)
-            self.owner = sender
+            self._take_ownership(sender)
         self._owner_seen_s = self._now_s
+        self._owner_seen_wall_s = self._monotonic_s()
         self.last_command_seq = seq
         self._pending = _Accepted(seq=seq, deadline_s=deadline, dq=dq)
         return True
+
+    def _take_ownership(self, sender: str) -> None:
+        """Make `sender` the owner (logged: a first owner, or a takeover with how long the old one was silent)."""
+        if self.owner is not None:
+            _log.warning("robot ownership taken over", previous_owner=self.owner, owner=sender,
+                         silent_s=round(self._now_s - self._owner_seen_s, 3),
+                         silent_wall_s=round(self._monotonic_s() - self._owner_seen_wall_s, 3))
+        else:
+            _log.info("robot owned", owner=sender)
+        self.owner = sender
 
     def submit_late(self, command: JointCommand, submitted_s: float) -> bool:
         """Submit `command` as if it had arrived just before the last `step`, when the device clock read
@@ -185,9 +198,10 @@ class SimRobot:
 
         For a device that runs a step before its command arrives (the lockstep simulator's pipelining):
         that step integrates the command before this one and only promotes the queued one, so it is
-        fully determined without it. Only valid right after a `step` with nothing queued.
+        fully determined without it. Only valid right after a `step` with nothing queued (the command
+        that step kept active, if any, is what a rejected `command` leaves in place, as in `step`).
         """
-        if self._pending is not None or self._active is not None:
+        if self._pending is not None:
             raise RuntimeError("SimRobot.submit_late: a command is already queued for the next step")
         stepped_s = self._now_s
         self._now_s = float(submitted_s)  # ownership and its timeout read the clock as submit did then
@@ -213,8 +227,13 @@ class SimRobot:
         return _sender_of(command) != self.owner and self.owner_active()
 
     def owner_active(self) -> bool:
-        """True while an owner exists and its last accepted command is within `owner_timeout_s`."""
-        return self.owner is not None and self._now_s - self._owner_seen_s <= self.owner_timeout_s
+        """True while an owner exists and its last accepted command is within `owner_timeout_s` both of
+        device time and of wall-clock (monotonic) time; past either, another sender may take over."""
+        if self.owner is None:
+            return False
+        device_silent_s = self._now_s - self._owner_seen_s
+        wall_silent_s = self._monotonic_s() - self._owner_seen_wall_s
+        return device_silent_s <= self.owner_timeout_s and wall_silent_s <= self.owner_timeout_s
 
     def release_ownership(self) -> None:
         """Explicitly release the robot: the next valid command's sender becomes the owner."""
@@ -222,6 +241,7 @@ class SimRobot:
             _log.info("robot ownership released", owner=self.owner)
         self.owner = None
         self._owner_seen_s = -math.inf
+        self._owner_seen_wall_s = -math.inf
 
     def _reject_foreign(self, sender: str, seq: int) -> None:
         self.rejected_commands += 1
@@ -235,12 +255,14 @@ class SimRobot:
     def set_estop(self, engaged: bool) -> None:
         """Latch (engaged) or explicitly release the e-stop; latching drops every queued command.
 
-        The release (the operator's explicit reset) also releases command ownership.
+        The release (the operator's explicit reset) also releases command ownership; the robot is then
+        `stopped` until a new valid command acts (docs/drivers.md, robot contract item 4).
         """
         if engaged:
             self.estopped = True
             self._pending = None
             self._active = None
+            self._active_valid = False  # no command drives the robot: `stopped`, not `ok`, after the reset
             self.dq = np.zeros(self.nq)
         else:
             if self.estopped:
@@ -250,14 +272,15 @@ class SimRobot:
     def step(self, now_s: float) -> None:
         """Advance one control period starting at simulated or wall time `now_s`.
 
-        The command received before the previous step drives this one (one step of latency). A command
+        The command received before the previous step drives this one (one step of latency), and keeps
+        driving the steps after it until a newer command replaces it or its deadline passes. A command
         whose deadline is at or before `now_s`, no command, or the e-stop brake the robot to zero within
-        this step (a hardware brake, not limited by the acceleration limit).
+        this step (a hardware brake, not limited by the acceleration limit); an expired command is dropped.
         """
         self._now_s = float(now_s)
         active = self._active
-        self._active = self._pending
-        self._pending = None
+        if self._pending is not None:  # the newest command drives from the next step on
+            self._active, self._pending = self._pending, None
         if self.estopped:
             self._active = None
             self._active_valid = False
@@ -266,8 +289,9 @@ class SimRobot:
         self._active_valid = active is not None and active.deadline_s > now_s
         if not self._active_valid or active is None:
             self._active_valid = False
+            if self._active is active:  # expired with nothing newer queued: stop until a new command
+                self._active = None
             self.dq = np.zeros(self.nq)
-            # keep the newest command: it may still be valid for the next step
             return
         self._integrate(active.dq)
 

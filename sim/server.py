@@ -401,8 +401,11 @@ class SimServer:
             _log.info("simulator down")
 
     def _start_serving(self) -> None:
-        """Publish step 0, then apply what arrived before it, in order (pipelining: and step ahead)."""
+        """Publish step 0, then apply what arrived before it, in order (pipelining: and step ahead).
+
+        The clock starts here (real time: stamps and ticks anchored now, after the renderer's warm-up)."""
         with self._lock:
+            self.clock.start()
             self._publish(self.rig.initial(self.clock.now_s()))
             self._serving = True
             early, self._early = self._early, []
@@ -423,10 +426,14 @@ class SimServer:
                 return
 
     def _republish(self) -> None:
-        """Idle: repeat the current frame and state for late joiners (same seqs). Caller holds `_lock`."""
+        """Idle: repeat the current frame and state for late joiners (same seqs). The state is rebuilt (same
+        seq and stamp) so its counters show commands refused meanwhile: a sender that a lockstep robot refuses
+        (another owns it) sees why nothing advances. Caller holds `_lock`."""
         if self._last_frame is not None:
             self._pub_frame.put(self._last_frame)
         assert self._last_state is not None
+        if not self.config.realtime:
+            self._last_state = self.rig.state(self._last_state.stamp_s)
         self._pub_state.put(self._last_state)
         self._last_publish_s = time.monotonic()
 

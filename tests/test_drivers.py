@@ -162,26 +162,72 @@ def test_replay_config_rejects_a_missing_file(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------------------ as processes
 
 
-def test_camera_driver_publishes_serves_info_and_reconnects_after_eof(
+def _events(stderr: str) -> list[str]:
+    """The `event` of each JSON log line a driver wrote (--log-format json)."""
+    return [json.loads(line)["event"] for line in stderr.splitlines() if line.startswith("{")]
+
+
+def test_camera_driver_paces_a_file_at_its_rate_and_stops_at_its_end(
         video: Path, listener: tuple[zenoh.Session, str]) -> None:
+    """A video file is not a device that drops: frames go out at the file's 20 fps (as CameraInfo says),
+    and at the end the driver says so and exits 0, whatever --reconnect-attempts allows."""
+    session, ep = listener
+    keys = Keys("drv")
+    arrivals: list[tuple[int, float, int]] = []
+
+    def on_frame(f: Frame) -> None:
+        arrivals.append((f.seq, time.monotonic(), _file_index(f.image)))
+
+    args = ["drivers", "--log-format", "json", "camera", "--source", str(video), "--px-per-mm", "136.33",
+            "--connect", ep, "--ns", "drv", "--reconnect-attempts", "2"]
+    with TypedSubscriber(session, keys.frame, Frame, on_message=on_frame) as frames, \
+            child_python(args, module=True) as proc:
+        wait_for_line(proc, '"ready"', timeout_s=20.0)
+        info = query(session, keys.camera_info, CameraInfo, timeout_s=5.0)
+        proc.wait(timeout=20.0)
+        time.sleep(0.1)
+        _, stderr = stop_process(proc)
+    assert proc.returncode == 0, stderr[-2000:]
+    assert info == CameraInfo(width=64, height=48, px_per_mm=136.33, frame_rate_hz=FPS, name="microscope")
+    seqs = [a[0] for a in arrivals]
+    assert seqs == list(range(seqs[0], FRAMES)), seqs  # the first may go out before we subscribed
+    assert [a[2] for a in arrivals] == seqs
+    gaps = np.diff([a[1] for a in arrivals])
+    assert float(np.median(gaps)) == pytest.approx(1 / FPS, abs=0.015), f"gaps {gaps}"
+    events = _events(stderr)
+    assert any(e.startswith("camera end of file") for e in events), events
+    assert "camera reconnecting" not in events and "camera dropped" not in events
+    assert frames.errors == 0
+
+
+def test_camera_driver_loops_a_file_with_loop(video: Path, listener: tuple[zenoh.Session, str]) -> None:
     session, ep = listener
     keys = Keys("drv")
     args = ["drivers", "--log-format", "json", "camera", "--source", str(video), "--px-per-mm", "136.33",
-            "--connect", ep, "--ns", "drv", "--max-rate-hz", "200", "--reconnect-max-s", "0.2"]
+            "--connect", ep, "--ns", "drv", "--max-rate-hz", "200", "--loop", "--reconnect-attempts", "0"]
     with TypedSubscriber(session, keys.frame, Frame) as frames, child_python(args, module=True) as proc:
         wait_for_line(proc, '"ready"', timeout_s=20.0)
-        # Past the file's end: the driver must have treated EOF as a drop and reopened the file.
         last = frames.wait_for(lambda f: f.seq >= 2 * FRAMES + 2, timeout_s=15.0)
         info = query(session, keys.camera_info, CameraInfo, timeout_s=5.0)
         _, stderr = stop_process(proc)
     assert last is not None, f"frames received: {frames.received}; driver stderr: {stderr[-2000:]}"
     assert last.width == 64 and last.height == 48 and last.px_per_mm == 136.33
-    # Each pass over the file publishes FRAMES frames, so seq fixes which file frame this is.
-    assert _file_index(last.image) == last.seq % FRAMES
-    assert info == CameraInfo(width=64, height=48, px_per_mm=136.33, frame_rate_hz=FPS, name="microscope")
-    events = [json.loads(line)["event"] for line in stderr.splitlines() if line.startswith("{")]
-    assert "camera dropped" in events and "camera reconnecting" in events and "camera reconnected" in events
+    assert _file_index(last.image) == last.seq % FRAMES  # seq goes on counting over the passes
+    assert info.frame_rate_hz == 200.0  # the rate its frames go out at
+    events = _events(stderr)
+    assert "camera looped" in events and "camera reconnecting" not in events
     assert frames.errors == 0
+
+
+def test_replay_of_a_recording_points_to_rvc_bt_replay(tmp_path: Path) -> None:
+    recording = tmp_path / "trial.mcap"
+    recording.write_bytes(b"\x89MCAP0\r\n")
+    with pytest.raises(UsageError, match="rvc-bt replay") as err:
+        VideoReplayConfig(path=recording, px_per_mm=1.0)
+    assert "trial.mcap" in str(err.value)
+    proc = subprocess.run([*_python_m(), "replay", str(recording), "--px-per-mm", "1"], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2 and "rvc-bt replay" in proc.stderr, proc.stderr
 
 
 def test_camera_driver_with_a_bad_source_exits_with_a_device_error(listener: tuple[zenoh.Session, str],

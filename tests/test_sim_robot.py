@@ -106,7 +106,11 @@ def test_missed_deadline_brakes_to_zero(robot: SimRobot) -> None:
     assert robot.dq[2] < 0.0
     robot.step(10 * DT)  # no new command: the active one (seq 9, deadline 12·dt) still holds
     assert robot.dq[2] < 0.0
-    robot.step(11 * DT)  # nothing newer arrived: the robot is without a command
+    robot.step(11 * DT)  # still before seq 9's deadline: it keeps driving
+    assert robot.dq[2] < 0.0 and robot.mode == "ok"
+    robot.step(12 * DT)  # its deadline: brake, and nothing is left to drive the robot
+    assert np.all(robot.dq == 0.0) and robot.mode == "stopped"
+    robot.step(13 * DT)
     assert np.all(robot.dq == 0.0) and robot.mode == "stopped"
 
 
@@ -122,6 +126,59 @@ def test_expired_command_stops_within_one_step(robot: SimRobot) -> None:
     q_stopped = robot.q.copy()
     robot.step(12 * DT)
     np.testing.assert_array_equal(robot.q, q_stopped)
+
+
+def test_a_command_drives_every_step_until_its_deadline_without_a_newer_one(robot: SimRobot) -> None:
+    """Real time: an executive one period late must not make the robot stop and start (robot contract
+    item 3: an accepted command drives the joints until its deadline_s)."""
+    assert robot.submit(z_cmd(0, -1e-3, deadline_s=10.5 * DT))
+    robot.step(0.0)  # one step of latency
+    velocities = []
+    for k in range(1, 14):
+        robot.step(k * DT)
+        velocities.append(robot.dq[2])
+    assert all(v < 0.0 for v in velocities[:10]), velocities  # steps 1..10 start before the deadline
+    assert all(v == 0.0 for v in velocities[10:]), velocities  # from step 11 (past 10.5·dt): stopped
+    assert robot.mode == "stopped"
+
+
+def test_a_newer_command_replaces_the_kept_one(robot: SimRobot) -> None:
+    robot.submit(z_cmd(0, -1e-3))
+    robot.step(0.0)
+    robot.step(DT)
+    robot.step(2 * DT)  # command 0 still drives
+    assert robot.dq[2] < 0.0
+    robot.submit(z_cmd(1, 0.0))
+    robot.step(3 * DT)  # latency: command 0 still drives this step
+    assert robot.dq[2] < 0.0
+    for k in range(4, 40):
+        robot.step(k * DT)  # command 1 (zero velocity) now drives, decelerating to rest
+    assert robot.dq[2] == 0.0 and robot.mode == "ok"
+
+
+def test_a_rejected_command_leaves_the_active_one_driving(robot: SimRobot) -> None:
+    """Robot contract item 2: a refused command does not change the motion."""
+    robot.submit(z_cmd(0, -1e-3))
+    robot.step(0.0)
+    robot.step(DT)
+    assert not robot.submit(Cmd(1, 1e9, (math.nan,) * 5))
+    robot.step(2 * DT)
+    robot.step(3 * DT)
+    assert robot.dq[2] < 0.0 and robot.mode == "ok" and robot.rejected_commands == 1
+
+
+def test_estop_reset_reports_stopped_until_a_new_command_acts(robot: SimRobot) -> None:
+    """docs/sim.md: after EStop(engaged=False) the mode is `stopped` until a new valid command (`ok`)."""
+    for k in range(3):
+        robot.submit(z_cmd(k, -1e-3))
+        robot.step(k * DT)
+    assert robot.mode == "ok"
+    robot.set_estop(True)
+    assert robot.mode == "estopped"
+    robot.set_estop(False)
+    assert robot.mode == "stopped"
+    robot.step(3 * DT)
+    assert robot.mode == "stopped" and np.all(robot.dq == 0.0)
 
 
 def test_estop_latches_until_released(robot: SimRobot) -> None:
@@ -194,7 +251,8 @@ def test_foreign_command_alone_cannot_move_an_owned_robot(robot: SimRobot) -> No
         assert not robot.submit(s_cmd("intruder", k, +1e-3))
         robot.step(k * DT)
     np.testing.assert_array_equal(robot.q, q)
-    assert robot.foreign_commands == 9 and robot.mode == "stopped"
+    assert robot.foreign_commands == 9
+    assert robot.mode == "ok"  # the owner's still command (deadline far ahead) keeps holding the robot
 
 
 def test_ownership_lapses_after_the_owner_is_silent_past_the_timeout() -> None:
@@ -207,6 +265,33 @@ def test_ownership_lapses_after_the_owner_is_silent_past_the_timeout() -> None:
     assert robot.submit(s_cmd("other", 0, -1e-3))  # a new owner starts its own seq order
     assert robot.owner == "other"
     assert not robot.submit(s_cmd("executive", 11, 0.0))  # the old owner is now the foreign one
+
+
+class FakeMonotonic:
+    """A wall clock (monotonic seconds) the test moves by hand."""
+
+    def __init__(self) -> None:
+        self.now_s = 100.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def test_ownership_lapses_after_the_owner_is_silent_past_the_timeout_of_wall_time() -> None:
+    """Lockstep: the device clock stands still while the owner does not step it, so a quiet owner must
+    lose the robot by wall-clock time too (else `rvc-bt run --connect` is locked out for good)."""
+    wall = FakeMonotonic()
+    robot = SimRobot(monotonic_s=wall)
+    robot.submit(s_cmd("calibrate", 0, 0.0))
+    robot.step(0.0)
+    robot.submit(s_cmd("calibrate", 1, 0.0))
+    robot.step(DT)  # the device clock now stays at 1/60 s: nobody steps it
+    wall.now_s += 0.4
+    assert not robot.submit(s_cmd("executive", 0, 0.0)) and robot.foreign_commands == 1
+    wall.now_s += 0.2  # 0.6 s of wall time since the owner's last command
+    assert not robot.owner_active()
+    assert robot.submit(s_cmd("executive", 0, 0.0)) and robot.owner == "executive"
+    assert not robot.submit(s_cmd("calibrate", 2, 0.0))  # the old owner is now the foreign one
 
 
 def test_estop_reset_releases_ownership(robot: SimRobot) -> None:
@@ -255,8 +340,9 @@ def test_submit_late_after_the_step_equals_submit_before_it() -> None:
 def test_submit_late_refuses_a_queued_command(robot: SimRobot) -> None:
     robot.submit(z_cmd(0, -1e-3))
     robot.step(0.0)  # command 0 is now the active one
+    robot.submit(z_cmd(1, -1e-3))  # and command 1 is queued for the next step
     with pytest.raises(RuntimeError, match="already queued"):
-        robot.submit_late(z_cmd(1, -1e-3), 0.0)
+        robot.submit_late(z_cmd(2, -1e-3), 0.0)
 
 
 def test_a_clone_steps_without_touching_the_original(robot: SimRobot) -> None:

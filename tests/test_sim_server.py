@@ -551,3 +551,42 @@ def test_the_lockstep_client_never_drops_a_command_or_an_e_stop() -> None:
             assert publisher._pub.congestion_control == zenoh.CongestionControl.BLOCK, publisher.key
     finally:
         client.close()
+
+
+# -- ownership and e-stop reset on the lockstep server ---------------------------------------------------
+
+
+@pytest.mark.parametrize("pipeline", [False, True], ids=["serial", "pipelined"])
+def test_a_quiet_owner_loses_a_lockstep_robot_after_half_a_second_of_wall_time(pipeline: bool) -> None:
+    """`rvc-bt calibrate --connect` steps the simulator and leaves: its device time then stands still, and
+    the next client (`rvc-bt run --connect`) must still get the robot once 0.5 s of wall time have passed."""
+    server = OfflineServer(SimConfig(seed=3, render=False, pipeline=pipeline))
+    server._open()
+    server._start_serving()
+
+    def send(sender: str) -> RobotState:
+        seq = server.state().seq
+        server._on_input(RobotCommand(seq=seq, stamp_s=0.0, deadline_s=1.0, dq=DOWN, sender=sender))
+        return server.state()
+
+    assert send("calibrate").seq == 1 and send("calibrate").seq == 2
+    refused = send("executive")  # the owner was silent for less than 0.5 s
+    assert refused.seq == 2 and server.rig.robot.foreign_commands == 1
+    time.sleep(0.6)
+    taken = send("executive")
+    assert taken.seq == 3 and server.rig.robot.owner == "executive"
+    assert send("calibrate").seq == 3  # the old owner is the foreign one now
+
+
+@pytest.mark.parametrize("pipeline", [False, True], ids=["serial", "pipelined"])
+def test_after_an_estop_reset_the_state_says_stopped(pipeline: bool) -> None:
+    server = OfflineServer(SimConfig(seed=3, render=False, pipeline=pipeline))
+    server._open()
+    server._start_serving()
+    for k in range(3):
+        server._on_input(RobotCommand(seq=k, stamp_s=k * DT, deadline_s=1.0, dq=DOWN, sender="sim-client"))
+    assert server.state().mode == "ok"
+    server._on_input(EStop(engaged=True, source="test", stamp_s=0.0))
+    assert server.state().mode == "estopped"
+    server._on_input(EStop(engaged=False, source="test", stamp_s=0.0))
+    assert server.state().mode == "stopped" and server.control("status")["mode"] == "stopped"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 import textwrap
 import time
 from collections.abc import Iterator
@@ -22,7 +23,7 @@ from rvc_bt.model.description import RobotDescription
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query, serve
 from rvc_bt.transport.codec import CameraInfo, EStop, Frame, JsonMessage, RobotState
 from rvc_bt.transport.keys import Keys
-from rvc_bt.transport.session import TransportConfig, add_transport_arguments, open_session
+from rvc_bt.transport.session import TransportConfig, add_transport_arguments, open_session, validate_endpoint
 
 # A device in its own interpreter: publishes frames (pixels = seq) and robot states at ~200 Hz, serves
 # camera info, the robot description, and a JSON echo on sim_control, on namespace argv[2].
@@ -280,6 +281,35 @@ def test_bad_endpoint_is_a_usage_error_naming_it(endpoint: str) -> None:
     with pytest.raises(UsageError) as err:
         open_session(TransportConfig(connect=(endpoint,)))
     assert repr(endpoint) in str(err.value) and "connect" in str(err.value)
+
+
+@pytest.mark.parametrize(("endpoint", "words"), [
+    ("tcp/127.0.0.1:99999", "port 99999 is outside 1..65535"),
+    ("tcp/127.0.0.1:0", "port 0 is outside 1..65535"),
+    ("tcp/[::1]:70000", "port 70000 is outside 1..65535"),
+    ("udp/127.0.0.1:65536?iface=lo", "port 65536 is outside 1..65535"),
+    ("tcp/127.0.0.1", "expected <host>:<port>"),
+], ids=["above-range", "zero", "ipv6-above-range", "udp-with-metadata", "no-port"])
+@pytest.mark.parametrize("role", ["listen", "connect"])
+def test_an_endpoint_port_outside_1_to_65535_is_a_usage_error_naming_the_flag(
+        endpoint: str, words: str, role: str) -> None:
+    """docs/wire.md: a malformed endpoint is a UsageError (exit 2), not Zenoh's raw refusal (exit 1)."""
+    with pytest.raises(UsageError) as err:
+        open_session(TransportConfig(**{role: (endpoint,)}))  # type: ignore[arg-type]
+    assert f"--{role} endpoint {endpoint!r}" in str(err.value) and words in str(err.value)
+
+
+@pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:1", "tcp/127.0.0.1:65535", "tcp/[::1]:7447",
+                                      "tls/localhost:7447", "unixsock-stream/tmp/zenoh.sock"])
+def test_valid_endpoints_pass_validation(endpoint: str) -> None:
+    assert validate_endpoint(endpoint, role="listen") == endpoint
+
+
+def test_sim_with_a_port_out_of_range_exits_2_naming_the_flag() -> None:
+    proc = subprocess.run([sys.executable, "-m", "sim", "--no-render", "--listen", "tcp/127.0.0.1:99999"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "--listen endpoint 'tcp/127.0.0.1:99999': port 99999 is outside 1..65535" in proc.stderr
 
 
 def test_missing_config_file_is_a_usage_error_naming_it(tmp_path: Path) -> None:

@@ -19,15 +19,34 @@ from rvc_bt.transport.keys import DEFAULT_NS, validate_ns
 
 # <protocol>/<address>[?<metadata>][#<config>], as Zenoh's endpoint parser wants it.
 _ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/[^\s/?#][^\s?#]*(\?[^\s#]*)?(#\S*)?$")
+# Protocols whose address is <host>:<port> (IPv6 hosts in brackets): the port is checked too.
+_HOST_PORT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+_PORT = re.compile(r":(\d+)$")
+PORT_RANGE = (1, 65535)
 
 
 def validate_endpoint(endpoint: str, *, role: str) -> str:
-    """Return `endpoint` if it looks like `tcp/127.0.0.1:7447`; raise UsageError naming it otherwise."""
+    """Return `endpoint` if it looks like `tcp/127.0.0.1:7447` (with a port in 1..65535 for the host:port
+    protocols); raise UsageError naming the flag (`--<role>`) and the endpoint otherwise."""
     if not isinstance(endpoint, str) or not _ENDPOINT.match(endpoint):
         raise UsageError(
-            f"{role} endpoint {endpoint!r}: expected <protocol>/<address>, e.g. 'tcp/127.0.0.1:7447'"
+            f"--{role} endpoint {endpoint!r}: expected <protocol>/<address>, e.g. 'tcp/127.0.0.1:7447'"
         )
+    protocol, address = endpoint.split("/", 1)
+    if protocol in _HOST_PORT_PROTOCOLS:
+        _check_port(endpoint, re.split(r"[?#]", address, maxsplit=1)[0], role=role)
     return endpoint
+
+
+def _check_port(endpoint: str, address: str, *, role: str) -> None:
+    """Refuse a host:port address whose port is missing or outside 1..65535 (Zenoh's own message is raw)."""
+    match = _PORT.search(address)
+    low, high = PORT_RANGE
+    if match is None:
+        raise UsageError(f"--{role} endpoint {endpoint!r}: expected <host>:<port>, e.g. 'tcp/127.0.0.1:7447'")
+    port = int(match.group(1))
+    if not low <= port <= high:
+        raise UsageError(f"--{role} endpoint {endpoint!r}: port {port} is outside {low}..{high}")
 
 
 @dataclass(frozen=True)
