@@ -94,6 +94,8 @@ def test_a_recorded_trial_holds_frames_state_commands_snapshots_truth_and_events
     # lockstep at 60 Hz with frames at 30 Hz: about one frame per two ticks (plus frame 0)
     assert 25 <= rec.count("/rvc/camera/frame") <= 35
     assert rec.count("/rvc/camera/frame_header") == rec.count("/rvc/camera/frame")
+    seqs = [f["seq"] for f in rec.frames]
+    assert seqs == sorted(set(seqs))  # each frame once (the idle simulator repeats frame 0 before the loop)
     assert rec.count("/rvc/sim/truth") >= 55
     assert rec.count("/rvc/bt/snapshot") >= 50
     image = rec.frame_image(0)
@@ -137,6 +139,7 @@ def test_recording_uses_foxglove_schemas_and_opens_with_the_mcap_reader(tmp_path
     assert decoded["/rvc/sim/tip_pose"]["pose"]["position"]["z"] == pytest.approx(0.002)
     assert decoded["/rvc/perception/scores"]["ncc_score"] is None  # NaN is not JSON: stored as null
     assert decoded["/rvc/log"]["message"] == "hello"
+    assert decoded["/rvc/log"]["timestamp"] == {"sec": 0, "nsec": 500_000_000}  # the trial clock, not the wall
     back = read_recording(path)
     assert abs(float(back.frame_image(0)[15, 20].mean()) - 200) < 10
 

@@ -22,7 +22,7 @@ from rvc_bt.perception.contact_ncc import NccSettings
 from rvc_bt.puncture.detector import ConfirmationRule
 from rvc_bt.recording import Recording, read_recording
 from rvc_bt.report.figures import draw_scores, draw_trial
-from rvc_bt.report.series import Threshold, trial_series
+from rvc_bt.report.series import AFTER_TREE, Threshold, TrialSeries, trial_series
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -36,8 +36,8 @@ from rvc_bt.tree.load import load_tree
 tree, seed, out = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])
 attach = RecordingAttachment(out, {"seed": seed, "tree": tree})
 res = session.run_trial(session.TrialOptions(tree=load_tree(Path(tree), []), seed=seed, attach=attach))
-attach.close({"status": res.outcome.status, **res.metrics})
-print(json.dumps(res.metrics))
+attach.close({"status": res.outcome.status, "duration_s": res.outcome.duration_s, **res.metrics})
+print(json.dumps({**res.metrics, "duration_s": res.outcome.duration_s}))
 """
 
 
@@ -61,6 +61,19 @@ def test_report_numbers_match_the_run_summary(recorded: tuple[Path, dict]) -> No
         assert s.overshoot_um("puncture") == pytest.approx(metrics["puncture_overshoot_um"], abs=1e-6)
     phases = set(s.phase)
     assert {"navigate", "lower"} <= phases
+    assert (s.duration_s, s.duration_source) == (metrics["duration_s"], "run summary")
+
+
+def test_report_duration_without_the_run_summary_is_the_run_s_definition(recorded: tuple[Path, dict]) -> None:
+    """From the first state to the end of the main tree, as run_trial measures it (not to the last truth)."""
+    rec = read_recording(recorded[0])
+    topics = copy.deepcopy(rec.topics)
+    for _t, event in topics["/rvc/events"]:
+        if event["type"] == "trial_end":
+            event["detail"].pop("duration_s")
+    s = trial_series(dataclasses.replace(rec, topics=topics))
+    assert s.duration_source == "recording"
+    assert s.duration_s == pytest.approx(recorded[1]["duration_s"], abs=1e-9)
 
 
 def test_report_command_writes_figures_and_a_comparison(recorded: tuple[Path, dict], tmp_path: Path) -> None:
@@ -86,8 +99,9 @@ def test_replay_prints_the_tree_at_a_time(recorded: tuple[Path, dict]) -> None:
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr[-2000:]
     early, late = proc.stdout.split("--- t = 60.00 s ---")
-    assert "navigate [Navigate] RUNNING" in early
-    assert "cannulation [Sequence] SUCCESS" in late or "cannulation [Sequence] FAILURE" in late
+    assert "* navigate [Navigate]" in early  # printed as `watch` prints a snapshot
+    assert "✔ cannulation [Sequence]" in late or "✕ cannulation [Sequence]" in late
+    assert "TRIAL ENDED: " in late  # the trial's last snapshot says how it ended
 
 
 def test_report_of_a_missing_recording_is_bad_input(tmp_path: Path) -> None:
@@ -125,6 +139,15 @@ def _legend_texts(fig: Figure) -> list[str]:
     return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
 
 
+def _scores_legend(s: TrialSeries) -> list[str]:
+    """The legend texts of the scores figure of `s` (drawn and closed)."""
+    fig = draw_scores(s)
+    try:
+        return _legend_texts(fig)
+    finally:
+        plt.close(fig)
+
+
 def test_scores_draw_the_gamma_the_trial_used(recorded: tuple[Path, dict]) -> None:
     rec = read_recording(recorded[0])
     assert any(m["entries"].get("ncc_gamma") is not None for m in rec.series("/rvc/bt/entries"))
@@ -143,15 +166,22 @@ def test_scores_draw_a_recorded_gamma_other_than_the_default(recorded: tuple[Pat
                         lambda e: e.update(ncc_gamma=0.123) if "ncc_gamma" in e else None)
     s = trial_series(rec)
     assert s.ncc_gamma == Threshold(0.123, "recording")
-    fig = draw_scores(s)
-    try:
-        assert "γ = 0.123 (from the recording)" in _legend_texts(fig)
-    finally:
-        plt.close(fig)
+    assert "γ = 0.123 (from the recording)" in _scores_legend(s)
+
+
+def test_scores_draw_the_puncture_threshold_the_trial_used(recorded: tuple[Path, dict]) -> None:
+    rec = read_recording(recorded[0])
+    assert any(m["entries"].get("puncture_threshold") is not None for m in rec.series("/rvc/bt/entries"))
+    assert trial_series(rec).puncture_threshold == Threshold(ConfirmationRule().threshold, "recording")
+    other = _with_entries(rec, lambda e: e.update(puncture_threshold=0.7) if "puncture_threshold" in e else None)
+    s = trial_series(other)
+    assert s.puncture_threshold == Threshold(0.7, "recording")
+    assert "threshold 0.7 (from the recording)" in _scores_legend(s)
 
 
 def test_scores_fall_back_to_the_detector_defaults_and_say_so(recorded: tuple[Path, dict]) -> None:
-    rec = _with_entries(read_recording(recorded[0]), lambda e: e.pop("ncc_gamma", None))
+    rec = _with_entries(read_recording(recorded[0]),
+                        lambda e: (e.pop("ncc_gamma", None), e.pop("puncture_threshold", None)))
     s = trial_series(rec)
     assert s.ncc_gamma == Threshold(NccSettings().gamma, "detector default")
     assert s.puncture_threshold == Threshold(ConfirmationRule().threshold, "detector default")
@@ -197,6 +227,7 @@ def test_comparison_navigation_leaves_out_the_samples_after_the_tree(recorded: t
     assert nav[: last_nav + 1].all() and not nav[last_nav + 1:].any()  # one stretch from the start
     assert {s.phase[i] for i in nav.nonzero()[0]} <= {"", "navigate"}
     assert s.phase[-1] == "" and not nav[-1]  # the tree had finished: no running skill, and not navigation
+    assert s.phase_label[-1] == AFTER_TREE  # and the figures say so (not "before")
 
 
 _NUMBER = r"(?:-?\d+\.\d µm|—)"
@@ -249,4 +280,4 @@ def test_replay_past_the_end_says_it_shows_the_last_tree(recorded: tuple[Path, d
     inside, past = proc.stdout.split("--- t = 1000000.00 s ---")
     note = f"(t is past the end of the recording, {duration_s:.1f} s: showing the last tree)"
     assert note in past and "past the end" not in inside
-    assert "cannulation [Sequence] SUCCESS" in past or "cannulation [Sequence] FAILURE" in past
+    assert "✔ cannulation [Sequence]" in past or "✕ cannulation [Sequence]" in past

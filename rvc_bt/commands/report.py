@@ -32,8 +32,12 @@ def _value(value: float | None, unit: str) -> str:
 
 
 def _trial_line(row: dict[str, Any]) -> str:
-    """One trial's numbers for the console: `seed5: XY error 0.7 µm, contact overshoot 3.0 µm, ...`."""
-    return f"{row['name']}: " + ", ".join(f"{label} {_value(row.get(key), unit)}" for key, label, unit in _NUMBERS)
+    """One trial's numbers for the console: `seed5: XY error 0.7 µm, contact overshoot 3.0 µm, ...`, and the
+    abort policy's time when it ran (kept apart from the duration, as `rvc-bt run` does)."""
+    line = f"{row['name']}: " + ", ".join(f"{label} {_value(row.get(key), unit)}" for key, label, unit in _NUMBERS)
+    if row.get("abort_policy_s") is not None:
+        line += f", abort policy {_value(row['abort_policy_s'], 's')}"
+    return line
 
 
 def _stats_line(key: str, stat: dict[str, Any] | None) -> str:
@@ -58,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     if "stats" in summary:
         for key, _label, _unit in _NUMBERS:
             print(_stats_line(key, summary["stats"][key]))
+    print("duration: from the first state to the end of the tree, as rvc-bt run reports it "
+          "(the abort policy's time apart)")
     for path in summary["incomplete"]:
         print(f"note: {path} was cut short (no footer); plotted up to its last flushed data")
     print(f"wrote {len(summary['files'])} figures to {args.out}")

@@ -22,7 +22,9 @@ HELP = "run a procedure tree (embedded simulator by default)"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("tree", type=Path, help="tree file (YAML)")
-    parser.add_argument("--seed", type=int, default=0, help="simulator seed (eye, veins, noise)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="simulator seed (eye, veins, noise); embedded simulator default 0. With --connect "
+                             "it is only what the recording and summary say when the simulator does not report one")
     parser.add_argument("--goal", help="goal pixel X,Y, or `console` to wait for a click in the web console; "
                                        "default: a vein near the tip, found in the first frame")
     parser.add_argument("--allow-off-vein", action="store_true",
@@ -40,11 +42,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     recording.add_argument("--no-record", action="store_true", help="do not record the trial")
     parser.add_argument("--console", type=int, nargs="?", const=8080, metavar="PORT",
                         help="also serve the web console on 127.0.0.1:PORT (default 8080) for this trial")
+    parser.add_argument("--keep-console", action="store_true",
+                        help="with --console: keep serving the console after the trial ends (its last frame, "
+                             "tree and outcome) until Ctrl-C or SIGTERM; the exit code is still the trial's")
     add_transport_arguments(parser)
 
 
 def _fmt(value: Any, unit: str) -> str:
     return "—" if value is None else f"{value:.1f} {unit}"
+
+
+def _yes_no(value: bool | None) -> str:
+    """"yes" / "no"; "—" when nobody knows (no simulator truth, e.g. real devices)."""
+    return "—" if value is None else ("yes" if value else "no")
+
+
+def _goal(goal_px: Any) -> str:
+    """`(259.0, 85.0) px`, or "—" when the trial never had a goal."""
+    if not goal_px:
+        return "—"
+    return f"({float(goal_px[0]):.1f}, {float(goal_px[1]):.1f}) px"
 
 
 def _check_flags(args: argparse.Namespace) -> None:
@@ -53,20 +70,33 @@ def _check_flags(args: argparse.Namespace) -> None:
     The embedded simulator's stderr is not shown, so a --motion it would refuse surfaces only as "did not
     become ready"; a NaN --max-duration never times out (every comparison with NaN is false).
     """
-    int_at_least("--seed", args.seed, 0)  # the simulator's eye generator takes non-negative seeds only
+    if args.seed is not None:
+        int_at_least("--seed", args.seed, 0)  # the simulator's eye generator takes non-negative seeds only
     positive_finite("--max-duration", args.max_duration)
     if args.motion is not None:
         parse_motion(args.motion)
+    if args.keep_console and args.console is None:
+        raise UsageError("--keep-console: keeps the console of --console PORT open after the trial; "
+                         "add --console PORT (or leave --keep-console out)")
 
 
-def _recording_path(args: argparse.Namespace, tree_name: str) -> Path | None:
+def _known_seed(args: argparse.Namespace, networked: bool) -> int | None:
+    """The seed as far as this process knows it: the embedded simulator runs --seed (default 0); an
+    external one runs whatever it was started with, so only an explicit --seed says anything (None: unknown)."""
+    if networked:
+        return args.seed
+    return 0 if args.seed is None else args.seed
+
+
+def _recording_path(args: argparse.Namespace, tree_name: str, seed: int | None) -> Path | None:
     """Where the trial will be recorded (None: --no-record), checked writable before anything starts."""
     if args.no_record:
         return None
     if args.record is not None:
         return writable_file("--record", args.record)
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    default = Path("recordings") / f"{tree_name}_seed{args.seed}_{stamp}.mcap"
+    seed_part = "" if seed is None else f"_seed{seed}"
+    default = Path("recordings") / f"{tree_name}{seed_part}_{stamp}.mcap"
     return writable_file("the default recording (choose a file with --record F, or --no-record)", default)
 
 
@@ -80,15 +110,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.tree}: no such tree file")
     _check_flags(args)
     tree = load_tree(args.tree, args.overrides)  # TreeError (exit 2) before anything moves
-    recording = _recording_path(args, tree.name)
+    networked = bool(args.connect or args.zenoh_config)
+    seed = _known_seed(args, networked)
+    recording = _recording_path(args, tree.name, seed)
     if args.json:  # checked now: a path that fails after the trial would lose its summary
         writable_file("--json", args.json)
     goal = parse_goal(args.goal)
-    networked = bool(args.connect or args.zenoh_config)
     transport = TransportConfig.from_args(args) if networked else None
-    options = TrialOptions(tree=tree, seed=args.seed, goal_px=goal, realtime=args.realtime, transport=transport,
-                           listen=tuple(args.listen), ns=args.ns, goal_from_console=args.goal == "console",
-                           require_vein=not args.allow_off_vein,
+    options = TrialOptions(tree=tree, seed=0 if seed is None else seed, goal_px=goal, realtime=args.realtime,
+                           transport=transport, listen=tuple(args.listen), ns=args.ns,
+                           goal_from_console=args.goal == "console", require_vein=not args.allow_off_vein,
                            calibration_file=args.calibration, weights_file=args.weights,
                            max_duration_s=args.max_duration, motion=args.motion)
     attachment = None
@@ -96,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
         from rvc_bt.recording.attach import RecordingAttachment
 
         recording.parent.mkdir(parents=True, exist_ok=True)
-        attachment = RecordingAttachment(recording, {"seed": args.seed, "tree": str(args.tree)})
+        attachment = RecordingAttachment(recording, {"seed": seed, "tree": str(args.tree)})
         options.attach = attachment
     console = None
     if args.console is not None:
@@ -110,25 +141,43 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {}
     try:
         result = run_trial(options)
-        summary = trial_summary(args.seed, args.tree, tree, result, recording)
+        if attachment is not None:  # the simulator's own report of its seed, where one answered
+            seed = attachment.seed
+        summary = {**trial_summary(0 if seed is None else seed, args.tree, tree, result, recording), "seed": seed}
     finally:
         if attachment is not None:
             attachment.close(summary or None)
-        if console is not None:
+        if console is not None and not (args.keep_console and summary):
             console.close()
-    _print(summary)
-    if args.json:
-        write_summary("--json", args.json, summary)
+    try:
+        _print(summary)
+        if args.json:
+            write_summary("--json", args.json, summary)
+        if console is not None and args.keep_console:
+            _keep_serving(console)
+    finally:
+        if console is not None:
+            console.close()  # safe twice
     return 0 if summary["outcome"] == "success" else 1
+
+
+def _keep_serving(console: Any) -> None:
+    """Serve the console (its last frame, tree and entries) until SIGINT/SIGTERM (blocks)."""
+    print(f"console: {console.url} (kept open after the trial; Ctrl-C to exit)", flush=True)
+    try:
+        while not interrupt.take():
+            time.sleep(0.2)
+    except KeyboardInterrupt:  # interrupt.install()'s handler raises it in this thread
+        interrupt.take()
 
 
 def _print(summary: dict[str, Any]) -> None:
     print(f"{summary['outcome'].upper()}: {summary['reason']}")
-    print(f"  goal {summary['goal_px']}  XY error {_fmt(summary['xy_error_um'], 'µm')}  "
+    print(f"  goal {_goal(summary['goal_px'])}  XY error {_fmt(summary['xy_error_um'], 'µm')}  "
           f"contact overshoot {_fmt(summary['contact_overshoot_um'], 'µm')}  "
           f"puncture overshoot {_fmt(summary['puncture_overshoot_um'], 'µm')}")
     print(f"  duration {summary['duration_s']:.1f} s simulated ({summary['wall_s']:.1f} s wall)  "
-          f"RCM max {_fmt(summary['rcm_error_max_um'], 'µm')}  double puncture {summary['double_puncture']}  "
-          f"tissue damage {summary['tissue_damage']}")
+          f"RCM max {_fmt(summary['rcm_error_max_um'], 'µm')}  double puncture {_yes_no(summary['double_puncture'])}  "
+          f"tissue damage {_yes_no(summary['tissue_damage'])}")
     if summary["recording"]:
         print(f"  recording {summary['recording']}")

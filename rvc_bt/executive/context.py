@@ -92,6 +92,9 @@ class Context:
             out["ncc_roi_px"] = list(roi)
         if self.perception.puncture_probability is not None:
             out["p_puncture"] = _jsonable(round(self.perception.puncture_probability, 4))
+            rule = getattr(self.puncture_detector, "rule", None)
+            if rule is not None:  # what the report draws the scores against (the rule the trial used)
+                out["puncture_threshold"] = _jsonable(rule.threshold)
         return out
 
 

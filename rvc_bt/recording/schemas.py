@@ -91,14 +91,18 @@ RVC_ENTRIES = _object("rvc_bt.Entries", "The tree's shared entries after a tick 
                       {"tick": _INT, "stamp_s": _NUM, "entries": {"type": "object"}})
 RVC_SNAPSHOT = _object("rvc_bt.TreeSnapshot", "Tree snapshot as published on rvc/bt/snapshot (docs/executive.md)",
                        {"tick": _INT, "stamp_s": _NUM, "nodes": {"type": "array"}, "changed": {"type": "boolean"}})
-RVC_EVENT = _object("rvc_bt.Event", "Something that happened: true contact/puncture (sim), detections, trial end",
+RVC_EVENT = _object("rvc_bt.Event", "Something that happened: true contact/puncture (sim), detections, e-stops "
+                    "(source: who sent it), trial end",
                     {"stamp_s": _NUM, "type": _STR, "source": _STR, "detail": {"type": "object"}})
 RVC_TRUTH = _object("rvc_bt.SimTruth", "The simulator's ground truth of one control step (sim/truth.py)",
                     {"step": _INT, "stamp_s": _NUM, "tip_m": _NUMS, "nominal_tip_m": _NUMS, "tip_px": _NUMS,
                      "needle_state": _STR, "force_n": _NUM, "rcm_error_m": _NUM, "events": {"type": "array"},
                      "metrics": {"type": "object"}})
 RVC_META = _object("rvc_bt.TrialMeta", "What was run: tree, seed, trial id, camera, recording version",
-                   {"version": _INT, "trial_id": _STR, "tree": _STR, "seed": _INT, "px_per_mm": _NUM})
+                   {"version": _INT, "trial_id": _STR, "tree": _STR,
+                    "seed": {"type": ["integer", "null"], "description": "null: unknown (no simulator said)"},
+                    "seed_source": {"type": "string", "enum": ["simulator", "--seed", "unknown"]},
+                    "px_per_mm": _NUM})
 
 # topic → schema: the recording's channels.
 TOPICS: dict[str, dict[str, Any]] = {

@@ -1,7 +1,8 @@
 """The MCAP trial recorder: frames, robot state and commands, snapshots, detector scores, events, logs, truth.
 
-`TrialRecorder` subscribes on the executive's Zenoh session to frames, tree snapshots and (with the
-simulator) the truth key, and takes state, command and entries from the executive's `on_tick` hook. All
+`TrialRecorder` subscribes on the executive's Zenoh session to frames, tree snapshots, the e-stop and (with
+the simulator) the truth key, and takes state, command and entries from the executive's `on_tick` hook.
+Every log time is the trial clock: the stamp of the latest robot state (simulated seconds in lockstep). All
 writing happens on one background thread fed by a queue, so neither the Zenoh threads nor the control loop
 wait on JPEG encoding or the disk. The file is flushed (chunk closed and written) every `flush_period_s`,
 so a crash, a SIGKILL or a lost device leaves a readable file with everything up to the last flush;
@@ -40,7 +41,7 @@ from rvc_bt.recording.schemas import (
     schema_bytes,
 )
 from rvc_bt.summary_file import strict_json
-from rvc_bt.transport.codec import PREFIX_BYTES, Frame, JsonMessage, RobotCommand, RobotState, decode
+from rvc_bt.transport.codec import PREFIX_BYTES, EStop, Frame, JsonMessage, RobotCommand, RobotState, decode
 from rvc_bt.transport.keys import Keys
 
 _log = get_logger("recording")
@@ -103,6 +104,9 @@ class TrialRecorder:
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._clock_ns = 0
         self._seen_stamps: set[str] = set()
+        self._frame_seqs: set[int] = set()  # written frames: the simulator repeats the current one while idle
+        self.repeated_frames = 0
+        self._last_estop: tuple[bool, str] | None = None  # (engaged, source) of the last e-stop recorded
         self._closed = False
         self._close_lock = threading.Lock()
         self._put("/rvc/meta", 0, self.meta)
@@ -112,7 +116,8 @@ class TrialRecorder:
         if session is not None:
             self._subs = [session.declare_subscriber(keys.frame, self._on_frame_sample),
                           session.declare_subscriber(keys.bt_snapshot, self._on_snapshot_sample),
-                          session.declare_subscriber(keys.sim_truth, self._on_truth_sample)]
+                          session.declare_subscriber(keys.sim_truth, self._on_truth_sample),
+                          session.declare_subscriber(keys.estop, self._on_estop_sample)]
         self._logs = LogCapture(self.log) if capture_logs else None
         atexit.register(self.close)
 
@@ -161,10 +166,21 @@ class TrialRecorder:
         """Record an event (`/rvc/events`): e.g. a true contact (sim), a detection (executive), the trial end."""
         self._put(*_event_message(kind, stamp_s, source, detail))
 
+    def record_estop(self, estop: EStop, clock_ns: int | None = None) -> None:
+        """Record an e-stop engaged or released (an `estop` / `estop_released` event and a log line).
+
+        Args:
+            estop: the message as sent on the e-stop key (the console's Abort is one, source "console:abort").
+            clock_ns: the trial clock when it arrived (default: now, the latest robot state's stamp).
+        """
+        self._queue.put(("estop", estop, self._clock_ns if clock_ns is None else clock_ns))
+
     def log(self, level: int, message: str, name: str) -> None:
-        """Record a log line as foxglove.Log (level 1 debug .. 5 fatal), stamped with the trial clock."""
-        self._put("/rvc/log", self._clock_ns, {"timestamp": foxglove_time(time.time()), "level": level,
-                                               "message": message, "name": name, "file": "", "line": 0})
+        """Record a log line as foxglove.Log (level 1 debug .. 5 fatal), stamped with the trial clock (its
+        `timestamp` and its log time alike, so Foxglove's Log panel lines up with every other topic)."""
+        ns = self._clock_ns
+        self._put("/rvc/log", ns, {"timestamp": foxglove_time(ns / 1e9), "level": level, "message": message,
+                                   "name": name, "file": "", "line": 0})
 
     # ------------------------------------------------------------------ Zenoh callbacks (Zenoh threads)
 
@@ -176,6 +192,10 @@ class TrialRecorder:
 
     def _on_truth_sample(self, sample: zenoh.Sample) -> None:
         self._queue.put(("json", "/rvc/sim/truth", sample.payload.to_bytes()))
+
+    def _on_estop_sample(self, sample: zenoh.Sample) -> None:
+        # The trial clock is read here, on arrival: by the time the writer thread decodes it, ticks have passed.
+        self._queue.put(("estop_payload", sample.payload.to_bytes(), self._clock_ns))
 
     # ------------------------------------------------------------------ the writer thread
 
@@ -229,6 +249,31 @@ class TrialRecorder:
             self._write_frame_payload(item[1])
         elif kind == "frame":
             self._write_frame(item[1])
+        elif kind == "estop_payload":
+            self._write_estop_payload(item[1], item[2])
+        elif kind == "estop":
+            self._write_estop(item[1], item[2])
+
+    def _write_estop_payload(self, payload: bytes, clock_ns: int) -> None:
+        estop = decode(payload, EStop)
+        if isinstance(estop, EStop):
+            self._write_estop(estop, clock_ns)
+        else:
+            self._fault(f"estop: {estop}")
+
+    def _write_estop(self, estop: EStop, clock_ns: int) -> None:
+        """Write an e-stop change as an event and a log line; repeats are left out (`rvc-bt estop` resends
+        every 0.2 s until the robot confirms), a change of state or of source is not."""
+        if self._last_estop == (estop.engaged, estop.source):
+            return
+        self._last_estop = (estop.engaged, estop.source)
+        kind = "estop" if estop.engaged else "estop_released"
+        stamp_s = clock_ns / 1e9
+        self._write(*_event_message(kind, stamp_s, estop.source,
+                                    {"engaged": estop.engaged, "sent_wall_stamp_s": estop.stamp_s}))
+        text = f"{'e-stop engaged' if estop.engaged else 'e-stop released'} source={estop.source}"
+        self._write("/rvc/log", clock_ns, {"timestamp": foxglove_time(stamp_s), "level": 3 if estop.engaged else 2,
+                                           "message": text, "name": "estop", "file": "", "line": 0})
 
     def _write(self, topic: str, log_time_ns: int, data: dict[str, Any]) -> None:
         try:
@@ -243,6 +288,9 @@ class TrialRecorder:
     def _write_frame_payload(self, payload: bytes) -> None:
         _magic, _version, _type, header_len = _PREFIX.unpack_from(payload, 0)
         header = json.loads(payload[PREFIX_BYTES:PREFIX_BYTES + header_len])
+        if header.get("seq") in self._frame_seqs:  # a repeat: not worth decoding
+            self.repeated_frames += 1
+            return
         if header.get("encoding") == "jpeg":  # already compressed on the wire: store the bytes as they are
             self._write_jpeg(header, payload[PREFIX_BYTES + header_len:])
             return
@@ -253,6 +301,9 @@ class TrialRecorder:
             self._fault(f"frame: {frame}")
 
     def _write_frame(self, frame: Frame) -> None:
+        if frame.seq in self._frame_seqs:  # a repeat: not worth encoding
+            self.repeated_frames += 1
+            return
         ok, buf = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:
             raise ValueError(f"frame {frame.seq}: OpenCV could not JPEG-encode {frame.image.shape}")
@@ -261,6 +312,12 @@ class TrialRecorder:
         self._write_jpeg(header, buf.tobytes())
 
     def _write_jpeg(self, header: dict[str, Any], jpeg: bytes) -> None:
+        """Write a frame and its header, once per frame seq (an idle simulator republishes its frame)."""
+        seq = int(header["seq"])
+        if seq in self._frame_seqs:
+            self.repeated_frames += 1
+            return
+        self._frame_seqs.add(seq)
         stamp = float(header["stamp_s"])
         ns = _ns(stamp)
         self._write("/rvc/camera/frame", ns, {"timestamp": foxglove_time(stamp), "frame_id": "microscope",

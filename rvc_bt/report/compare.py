@@ -10,9 +10,16 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
+from rvc_bt.report.figures import plain_ticks
 from rvc_bt.report.series import TrialSeries
 from rvc_bt.stats import summarize
+
+KEYS = ("xy_error_um", "contact_overshoot_um", "puncture_overshoot_um", "duration_s")
+_TITLES = ("XY error at contact (µm)", "contact overshoot (µm)", "puncture overshoot (µm)",
+           "duration (s): first state to\nthe end of the tree (no abort policy)")
+_MIN_SPAN = (1.0, 1.0, 1.0, 0.2)  # the narrowest y range a box is drawn in (its unit): a 1e-9 µm spread is flat
 
 
 def trial_numbers(s: TrialSeries) -> dict[str, Any]:
@@ -23,7 +30,8 @@ def trial_numbers(s: TrialSeries) -> dict[str, Any]:
     if err is not None and t_landed is not None:
         xy = float(err[int(np.argmin(np.abs(s.t_s - t_landed)))])
     return {"name": s.name, "xy_error_um": xy, "contact_overshoot_um": s.overshoot_um("contact"),
-            "puncture_overshoot_um": s.overshoot_um("puncture"), "duration_s": float(s.t_s[-1] - s.t_s[0]),
+            "puncture_overshoot_um": s.overshoot_um("puncture"), "duration_s": s.duration_s,
+            "duration_source": s.duration_source, "abort_policy_s": s.abort_duration_s,
             "double_puncture": "double_puncture" in s.events, "tissue_damage": "tissue_damage" in s.events,
             "status": s.metrics.get("status")}
 
@@ -31,19 +39,30 @@ def trial_numbers(s: TrialSeries) -> dict[str, Any]:
 def comparison(series: list[TrialSeries], path: Path) -> dict[str, Any]:
     """Write box plots of the per-trial numbers and overlaid XY trajectories; return the statistics."""
     rows = [trial_numbers(s) for s in series]
-    keys = ("xy_error_um", "contact_overshoot_um", "puncture_overshoot_um", "duration_s")
-    stats: dict[str, Any] = {k: summarize([r[k] for r in rows if r[k] is not None]) for k in keys}
+    stats = comparison_stats(rows)
+    fig = draw_comparison(series, rows, stats)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"stats": stats, "trials": rows}
+
+
+def comparison_stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Statistics of the per-trial numbers (the abort policy's time apart from the duration), and counts."""
+    stats: dict[str, Any] = {k: summarize([r[k] for r in rows if r[k] is not None]) for k in KEYS}
+    stats["abort_policy_s"] = summarize([r["abort_policy_s"] for r in rows if r["abort_policy_s"] is not None])
     stats["trials"] = len(rows)
     stats["double_punctures"] = sum(r["double_puncture"] for r in rows)
     stats["tissue_damage"] = sum(r["tissue_damage"] for r in rows)
+    return stats
+
+
+def draw_comparison(series: list[TrialSeries], rows: list[dict[str, Any]], stats: dict[str, Any]) -> Figure:
+    """The comparison figure (the caller closes it): a box per number, and the navigations overlaid."""
     fig, axes = plt.subplots(1, 5, figsize=(20, 4.5), constrained_layout=True)
-    titles = ("XY error at contact (µm)", "contact overshoot (µm)", "puncture overshoot (µm)", "duration (s)")
-    for ax, key, title in zip(axes[:4], keys, titles, strict=True):
+    for ax, key, title, span in zip(axes[:4], KEYS, _TITLES, _MIN_SPAN, strict=True):
         values = [r[key] for r in rows if r[key] is not None]
-        if values:
-            ax.boxplot(values, widths=0.5)
-            ax.plot(np.ones(len(values)) + np.linspace(-0.1, 0.1, len(values)), values, "o", ms=4, alpha=0.7)
-        ax.set(title=title, xticks=[])
+        _box(ax, values, span)
+        ax.set(title=title, xticks=[], xlabel=f"n = {len(values)} of {len(rows)} trials")
     ax = axes[4]
     for s in series:
         rel = s.tip_m[:, :2] - (np.array(s.goal_m) if s.goal_m is not None else s.tip_m[-1, :2])
@@ -51,11 +70,21 @@ def comparison(series: list[TrialSeries], path: Path) -> dict[str, Any]:
         ax.plot(rel[nav, 0] * 1e3, rel[nav, 1] * 1e3, lw=1, label=s.name)
     ax.plot(0, 0, "*", color="tab:green", ms=14)
     ax.set(title="navigation relative to goal", xlabel="x (mm)", ylabel="y (mm)")
+    plain_ticks(ax)
     ax.set_aspect("equal", adjustable="datalim")
     if len(series) <= 10:
         ax.legend(fontsize=6)
     fig.suptitle(f"{len(series)} trials: double punctures {stats['double_punctures']}, "
                  f"tissue damage {stats['tissue_damage']}")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return {"stats": stats, "trials": rows}
+    return fig
+
+
+def _box(ax: plt.Axes, values: list[float], min_span: float) -> None:
+    """A box plot with the points beside it, in plain ticks at least `min_span` tall; a note when empty."""
+    if not values:
+        ax.text(0.5, 0.5, "no trial got this far", transform=ax.transAxes, ha="center", va="center",
+                fontsize=9, color="0.35")
+        return
+    ax.boxplot(values, widths=0.5)
+    ax.plot(np.ones(len(values)) + np.linspace(-0.1, 0.1, len(values)), values, "o", ms=4, alpha=0.7)
+    plain_ticks(ax, y_min_span=min_span)

@@ -4,6 +4,10 @@
 extra Z travel after contact and after puncture, error to goal over time, tip speed during navigation and
 insertion. `scores_figure`: NCC drop and p(puncture) over time with the thresholds the trial used and the
 events. `draw_trial` / `draw_scores` build the same figures without writing them (to inspect the layout).
+
+Phases are coloured by what each sample was (`TrialSeries.phase_label`): the main tree's skills, the abort
+policy's skills in colours of their own, and the gaps between them. Axes never use matplotlib's offset
+notation (a spread of nanometres read "1e-6+5.6098e-1"), and a panel with nothing to draw says why.
 """
 
 from __future__ import annotations
@@ -17,17 +21,69 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.layout_engine import ConstrainedLayoutEngine
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
-from rvc_bt.report.series import TrialSeries
+from rvc_bt.report.series import ABORT_IDLE, ABORT_SUFFIX, AFTER_ABORT, AFTER_TREE, BEFORE, BETWEEN, TrialSeries
 
 _EVENT_STYLE = {"contact": ("tab:orange", "true contact"), "puncture": ("tab:red", "true puncture"),
                 "contact_detected": ("tab:orange", "contact detected"),
                 "puncture_detected": ("tab:red", "puncture detected"), "navigated": ("tab:green", "navigated"),
                 "double_puncture": ("magenta", "double puncture (true)"),
-                "tissue_damage": ("black", "tissue damage (true)")}
+                "tissue_damage": ("black", "tissue damage (true)"), "estop": ("darkred", "e-stop"),
+                "estop_released": ("seagreen", "e-stop released")}
 _PHASE_COLOR = {"navigate": "tab:blue", "lower": "tab:orange", "insert": "tab:red", "infuse": "tab:purple",
-                "retract": "tab:gray"}
+                "retract": "tab:gray", BEFORE: "black", BETWEEN: "tab:olive", AFTER_TREE: "tab:cyan",
+                ABORT_IDLE: "rosybrown", AFTER_ABORT: "darkkhaki"}
+_ABORT_COLORS = ("tab:brown", "tab:pink", "darkgoldenrod", "deeppink")  # the abort policy's skills, in turn
+_OTHER_COLORS = ("tab:green", "teal", "slateblue", "olivedrab")  # main-tree skills not named above
+
+
+def _phase_colors(labels: list[str]) -> dict[str, str]:
+    """A colour for each phase label, in order of appearance: abort-policy skills never share the main
+    tree's colours nor the gaps' (black is "before the first skill" only)."""
+    colors: dict[str, str] = {}
+    aborts = others = 0
+    for label in dict.fromkeys(labels):
+        if label in _PHASE_COLOR:
+            colors[label] = _PHASE_COLOR[label]
+        elif label.endswith(ABORT_SUFFIX):
+            colors[label] = _ABORT_COLORS[aborts % len(_ABORT_COLORS)]
+            aborts += 1
+        else:
+            colors[label] = _OTHER_COLORS[others % len(_OTHER_COLORS)]
+            others += 1
+    return colors
+
+
+def _abort_span(ax: plt.Axes, s: TrialSeries) -> None:
+    """Shade the time the abort policy ran (its skills and its idle or finished samples), labelled."""
+    abort = [t for t, label in zip(s.t_s, s.phase_label, strict=True)
+             if label.endswith(ABORT_SUFFIX) or label in (ABORT_IDLE, AFTER_ABORT)]
+    if abort:
+        ax.axvspan(abort[0], abort[-1], color=_ABORT_COLORS[0], alpha=0.12, lw=0, label="abort policy")
+
+
+def _note(ax: plt.Axes, text: str) -> None:
+    """Say in an empty panel why it is empty."""
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.35")
+
+
+def plain_ticks(ax: plt.Axes, x_min_span: float | None = None, y_min_span: float | None = None) -> None:
+    """Plain tick labels (no "1e-6+5.6098e-1" offset notation) and, where the data span less than
+    `x_min_span` / `y_min_span` (axis units), limits that wide around their middle: a flat line or a
+    1e-9 µm spread is drawn as what it is, not blown up to fill the panel."""
+    for axis in (ax.xaxis, ax.yaxis):
+        formatter = axis.get_major_formatter()
+        if isinstance(formatter, ScalarFormatter):  # not a log axis nor box labels
+            formatter.set_useOffset(False)
+            formatter.set_scientific(False)
+    for span, get, set_ in ((x_min_span, ax.get_xlim, ax.set_xlim), (y_min_span, ax.get_ylim, ax.set_ylim)):
+        if span is None:
+            continue
+        low, high = get()
+        if high - low < span:
+            middle = (low + high) / 2
+            set_(middle - span / 2, middle + span / 2)
 
 
 def _legend(ax: plt.Axes, **kwargs: float) -> None:
@@ -70,19 +126,23 @@ def draw_trial(s: TrialSeries) -> Figure:
     if s.goal_m is not None:
         ax.plot(s.goal_m[0] * 1e3, s.goal_m[1] * 1e3, "*", color="tab:green", ms=14, label="goal")
     ax.set(xlabel="x (mm)", ylabel="y (mm)", title="XY navigation trajectory")
+    plain_ticks(ax)
     ax.set_aspect("equal", adjustable="datalim")
     _legend(ax, fontsize=7)
     # (b) 3D trajectory coloured by phase
     ax3 = fig.add_subplot(grid[0, 1], projection="3d")
-    for name in dict.fromkeys(s.phase):
-        mask = np.array([p == name for p in s.phase])
+    labels = np.array(s.phase_label)
+    colors = _phase_colors(s.phase_label)
+    for name, color in colors.items():
+        mask = labels == name
         ax3.plot(s.tip_m[mask, 0] * 1e3, s.tip_m[mask, 1] * 1e3, s.tip_m[mask, 2] * 1e3, ".", ms=1.5,
-                 color=_PHASE_COLOR.get(name, "k"), label=name or "before")
+                 color=color, label=name)
     ax3.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title="3D trajectory")
     ax3.set_box_aspect(None, zoom=0.82)
     for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):
         axis.set_major_locator(MaxNLocator(4))  # the default crowds a small cube's tick labels together
         axis.labelpad = 8  # clear of the tick labels
+    ax3.ticklabel_format(useOffset=False)
     _legend(ax3, fontsize=6, markerscale=5)
     # (c) the insertion from the side: z against x around contact and puncture
     ax = fig.add_subplot(grid[0, 2])
@@ -97,6 +157,10 @@ def draw_trial(s: TrialSeries) -> Figure:
             ax.plot(s.tip_m[i, 0] * 1e3, s.tip_m[i, 2] * um, marker, color=color, mfc="none"
                     if kind.endswith("_detected") else color, label=label)
     ax.set(xlabel="x (mm)", ylabel="z (µm)", title="Insertion, side view")
+    if side.any():
+        plain_ticks(ax, x_min_span=0.01, y_min_span=5.0)  # 10 µm of x, 5 µm of z at least
+    else:
+        _note(ax, "no lowering or insertion:\nthe trial ended before it lowered the needle")
     _legend(ax, fontsize=7)
     # (d) extra Z travel after contact and after puncture
     ax = fig.add_subplot(grid[0, 3])
@@ -112,26 +176,50 @@ def draw_trial(s: TrialSeries) -> Figure:
     ax.axhline(0, color="k", lw=0.5)
     ax.set(xlabel="time after event (s)", ylabel="extra z travel (µm)",
            title="Extra Z travel after events\n(until retraction)")
+    plain_ticks(ax)
+    if "contact" not in s.events:
+        _note(ax, _no_contact_note(s))
     _legend(ax, fontsize=7)
     # (e) error to goal over time
     ax = fig.add_subplot(grid[1, 0:2])
     err = s.error_to_goal_um()
     if err is not None:
         ax.semilogy(s.t_s, np.maximum(err, 0.1), color="tab:blue")
+    else:
+        _note(ax, "no goal in the recording: the trial ended before one was set")
     _mark_events(ax, s, ("navigated", "contact", "contact_detected", "puncture", "puncture_detected",
-                        "double_puncture", "tissue_damage"))
+                        "double_puncture", "tissue_damage", "estop", "estop_released"))
+    _abort_span(ax, s)
     ax.set(xlabel="time (s)", ylabel="XY error to goal (µm)", title="Error to goal")
     _legend(ax, fontsize=7)
     # (f) tip speed during navigation and insertion
     ax = fig.add_subplot(grid[1, 2:4])
     speed = s.speed_mm_s()
-    for name in dict.fromkeys(s.phase):
-        mask = np.array([p == name for p in s.phase])
-        ax.plot(s.t_s[mask], speed[mask], ".", ms=2, color=_PHASE_COLOR.get(name, "k"), label=name or "before")
+    for name, color in colors.items():
+        mask = labels == name
+        ax.plot(s.t_s[mask], speed[mask], ".", ms=2, color=color, label=name)
+    _mark_events(ax, s, ("estop", "estop_released"))
+    _abort_span(ax, s)
     ax.set(xlabel="time (s)", ylabel="tip speed (mm/s)", title="Tip speed by phase")
+    plain_ticks(ax)
     _legend(ax, fontsize=7, markerscale=4)
-    fig.suptitle(f"{s.name}: trial overview (tip from {s.source})")
+    fig.suptitle(f"{s.name}: trial overview (tip from {s.source}); {_duration_text(s)}")
     return fig
+
+
+def _no_contact_note(s: TrialSeries) -> str:
+    """Why the extra-Z panel is empty: no simulator truth, or the trial ended before the true contact."""
+    if s.source != "truth":
+        return "no true contact to measure from:\nthe recording has no simulator truth"
+    return "no true contact:\nthe trial ended before the needle\ntouched the retina"
+
+
+def _duration_text(s: TrialSeries) -> str:
+    """`duration 2.1 s (first state to the end of the tree) + abort policy 0.5 s`."""
+    text = f"duration {s.duration_s:.1f} s (first state to the end of the tree)"
+    if s.abort_duration_s is not None:
+        text += f" + abort policy {s.abort_duration_s:.1f} s"
+    return text
 
 
 def scores_figure(s: TrialSeries, path: Path) -> Path:
@@ -149,12 +237,13 @@ def draw_scores(s: TrialSeries) -> Figure:
     fig, (a, b) = plt.subplots(2, 1, figsize=(12, 6), dpi=110, sharex=True, constrained_layout=True)
     a.plot(s.scores_t_s, s.ncc_drop, color="tab:orange", label="NCC drop")
     a.axhline(gamma.value, color="k", ls=":", label=f"γ = {gamma.value:g} ({gamma.note})")
-    _mark_events(a, s, ("contact", "contact_detected"))
+    _mark_events(a, s, ("contact", "contact_detected", "estop"))
     a.set(ylabel="NCC drop", title="Contact detector (paper eqs. 1–2)")
+    plain_ticks(a)
     _legend(a, fontsize=7)
     b.plot(s.scores_t_s, s.p_puncture, color="tab:red", label="p(puncture)")
     b.axhline(threshold.value, color="k", ls=":", label=f"threshold {threshold.value:g} ({threshold.note})")
-    _mark_events(b, s, ("puncture", "puncture_detected", "double_puncture"))
+    _mark_events(b, s, ("puncture", "puncture_detected", "double_puncture", "estop"))
     b.set(xlabel="time (s)", ylabel="p(puncture)", ylim=(-0.05, 1.05), title="Puncture CNN")
     _legend(b, fontsize=7)
     fig.suptitle(f"{s.name}: detector scores")
