@@ -8,9 +8,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import re
 import sys
 from collections.abc import Sequence
 from types import ModuleType
+from typing import Any
 
 from rvc_bt import __version__, commands
 from rvc_bt.errors import RvcError, UsageError
@@ -23,8 +25,22 @@ _ORDER = ("run", "validate", "show", "plugins", "sim", "watch", "console", "esto
           "calibrate-contact", "dataset", "train", "eval", "bench", "report", "replay")
 
 
+# argparse takes "-5" and "-0.5" as values but "-5,0.3" (a list: --motion, --goal) as an unknown option,
+# which reads "expected one argument"; with this, the flag's own check names what is wrong with the value.
+NEGATIVE_VALUE = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+
+
+def take_negative_values(parser: argparse.ArgumentParser) -> None:
+    """Let `parser` read a value that starts with a minus sign and a digit (a number or a list of them)."""
+    parser._negative_number_matcher = NEGATIVE_VALUE
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that exits with code 2 and our message style on bad usage."""
+    """argparse that exits with code 2 and our message style on bad usage (and takes negative values)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        take_negative_values(self)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.print_usage(sys.stderr)

@@ -5,6 +5,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -13,7 +15,7 @@ import pytest
 
 from rvc_bt.bench.latency import P99_TARGET_MS, latency_verdict
 from rvc_bt.bench.mpc_bench import bench_mpc
-from rvc_bt.cli import main
+from rvc_bt.cli import build_parser, main
 from rvc_bt.errors import UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,8 +43,10 @@ def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     (["--motion", "abc"], "--motion 'abc'"),
     (["--motion", "50,99"], "--motion '50,99'"),
     (["--seed", "-1"], "--seed -1"),
+    # a value list starting with a minus sign reaches the flag's own check (argparse took it for an option)
+    (["--motion", "-5,0.3"], "--motion '-5,0.3': expected amplitude 0..1000 µm"),
 ], ids=["duration-nan", "duration-negative", "duration-zero", "duration-inf", "motion-malformed",
-        "motion-out-of-range", "seed-negative"])
+        "motion-out-of-range", "seed-negative", "motion-negative-list"])
 def test_run_refuses_bad_values_before_a_simulator_starts(flags: list[str], words: str, nothing_starts: list[str],
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     err = _refused(["run", TREE, "--no-record", *flags], capsys)
@@ -71,8 +75,16 @@ def test_run_refuses_record_together_with_no_record(nothing_starts: list[str],
     (["trials", "--motion", "abc"], "--motion 'abc'"),
     (["latency", "--trials", "0"], "--trials 0"),
     (["soak", "--trials", "0"], "--trials 0"),
+    # a flag the chosen bench does not read is refused, not silently ignored
+    (["mpc", "--tree", "trees/x.yaml", "--workers", "2"],
+     "bench mpc does not use --tree (used by bench trials, latency, soak), --workers (used by bench trials)"),
+    (["sim", "--trials", "3"], "bench sim does not use --trials"),
+    (["latency", "--motion", "5,0.3"], "bench latency does not use --motion (used by bench trials)"),
+    (["soak", "--no-record"], "bench soak does not use --no-record"),
+    (["trials", "--duration", "5"], "bench trials does not use --duration (used by bench sim)"),
 ], ids=["mpc-procedures", "mpc-horizon", "mpc-seed", "sim-duration-nan", "sim-duration-negative", "sim-repeat",
-        "trials-trials", "trials-workers", "trials-motion", "latency-trials", "soak-trials"])
+        "trials-trials", "trials-workers", "trials-motion", "latency-trials", "soak-trials", "mpc-unused",
+        "sim-unused", "latency-unused", "soak-unused", "trials-unused"])
 def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, nothing_starts: list[str],
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     err = _refused(["bench", *argv], capsys)
@@ -173,3 +185,21 @@ def test_eval_puncture_uses_the_simulator_named_by_connect(monkeypatch: pytest.M
     assert main(["eval", "puncture", "--runs", "2", "--seed", "7", "--connect", endpoint]) == 0
     assert seen == [(2, 7, (endpoint,))]
     capsys.readouterr()
+
+
+def test_a_value_list_starting_with_a_minus_sign_is_read_as_the_flags_value() -> None:
+    """`--goal -5,30` reaches the goal check (off the image, once the camera is known), not argparse's
+    "expected one argument"; an unknown option is still one."""
+    args = build_parser().parse_args(["run", TREE, "--goal", "-5,30", "--motion", "-.5,1"])
+    assert (args.goal, args.motion) == ("-5,30", "-.5,1")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", TREE, "--goal", "-x"])
+
+
+def test_the_simulator_process_names_a_negative_motion_value() -> None:
+    """`python -m sim` (what `rvc-bt run` starts) reads "-5,0.3" as --motion's value and refuses it."""
+    proc = subprocess.run([sys.executable, "-m", "sim", "--motion", "-5,0.3"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert "python -m sim: error: --motion '-5,0.3': expected amplitude 0..1000 µm" in proc.stderr
+    assert "expected one argument" not in proc.stderr

@@ -61,6 +61,7 @@ class Relay:
     states: list[tuple[float, RobotState]] = field(default_factory=list)  # (wall s, state) as published
     truth: list[dict[str, Any]] = field(default_factory=list)
     statuses: dict[str, str] = field(default_factory=dict)  # node name → latest status from snapshots
+    ended_stamp_s: float | None = None  # the device stamp of the trial's last snapshot ("ended")
     last_frame_stamp_s: float = -1.0
 
     def __post_init__(self) -> None:
@@ -114,6 +115,8 @@ class Relay:
         if isinstance(msg, JsonMessage):
             for node in msg.data.get("nodes", []):
                 self.statuses[str(node.get("name"))] = str(node.get("status"))
+            if isinstance(msg.data.get("ended"), dict):
+                self.ended_stamp_s = float(msg.data.get("stamp_s", 0.0))
 
     def wait_status(self, name: str, status: str, timeout_s: float) -> None:
         assert wait_until(lambda: self.statuses.get(name) == status, timeout_s, 0.02), (
@@ -393,13 +396,19 @@ def test_a_second_process_commanding_the_robot_is_rejected_by_ownership(rig: Rig
             proc.kill()
             proc.wait()
     assert status["rejected_commands"] > 0, status
-    # every step the device took was paced by one of the owner's commands, never by the intruder's
-    paced_by_other = [s.seq for s in rig.relay.states_since(started) if s.seq > 0 and s.last_command_seq != s.seq - 1
-                      and s.mode != "estopped"]
-    assert paced_by_other == [], f"steps without the owner's command: {paced_by_other[:20]}"
+    # Up to the trial's end every step the device took was paced by one of the owner's commands, never by the
+    # intruder's. After it the owner is silent, and 0.5 s of wall time later the device gives the robot to
+    # the next sender (docs/sim.md): what the intruder does then is not this trial's.
+    end = rig.relay.ended_stamp_s
+    assert end is not None, "the executive published no final snapshot"
+    during = [s for s in rig.relay.states_since(started) if s.stamp_s <= end]
+    paced_by_other = [s.seq for s in during if s.seq > 0 and s.last_command_seq != s.seq - 1 and s.mode != "estopped"]
+    assert during and paced_by_other == [], f"steps without the owner's command: {paced_by_other[:20]}"
     assert code in (0, 1), text[-3000:]
     assert "Traceback" not in text
-    assert_no_harm(rig.relay)
+    harm = [e for kind in ("double_puncture", "tissue_damage") for e in rig.relay.events(kind)
+            if float(e.get("stamp_s", 0.0)) <= end]
+    assert rig.relay.truth and harm == [], harm
     assert_recording_readable(rig.recording)
 
 

@@ -177,7 +177,10 @@ def test_a_goal_off_every_vein_is_refused_before_anything_moves() -> None:
 
 def test_a_trial_waiting_for_a_goal_says_how_to_give_one() -> None:
     proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--goal", "console", "--max-duration",
-                               "1", "--no-record"), capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert proc.returncode == 1, proc.stdout + proc.stderr  # the time budget ran out while it waited
+                               "1", "--set", "goal.timeout_s=3", "--no-record"),
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    # the wait is not procedure time (--max-duration 1 does not end it); WaitForGoal's wall-clock timeout does
+    assert "goal: no goal within 3 s" in proc.stdout + proc.stderr
     [line] = [json.loads(x) for x in proc.stderr.splitlines() if '"waiting_for_goal"' in x]
     assert "rvc-bt console" in line["hint"] and "--goal U,V" in line["hint"] and line["key"] == "rvc/ui/goal"

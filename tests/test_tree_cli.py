@@ -120,3 +120,19 @@ def test_validate_set_reaches_the_abort_policy(tmp_path: Path, capsys: pytest.Ca
     assert main(["validate", str(tree), "--set", "back.speed_mm_s=9"]) == 2
     assert "abort.children[0].params.speed_mm_s: 9 is above the limit 2.0 (from --set back.speed_mm_s=9)" in \
         capsys.readouterr().out
+
+
+
+def test_validate_notes_a_tree_without_an_abort_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Also a variant whose root includes a tree that has one: only the including file's `abort:` counts."""
+    protocol = tmp_path / "protocol.yaml"
+    protocol.write_text("version: 1\nname: protocol\nroot: {skill: Move, name: go}\n"
+                        "abort: {skill: Move, name: back}\n")
+    variant = tmp_path / "variant.yaml"
+    variant.write_text("version: 1\nname: variant\nroot: {include: protocol.yaml, name: wrapped}\n")
+    assert main(["validate", str(protocol), str(variant)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.splitlines() == [f"{protocol}: ok", f"{variant}: ok"]  # stdout unchanged for scripts
+    assert captured.err.splitlines() == [f"{variant}: note: no abort policy: a failure, timeout or Ctrl-C only "
+                                         "stops the robot, nothing retracts (add `abort: {include: "
+                                         "abort_policy.yaml}`; docs/trees.md)"]

@@ -10,6 +10,7 @@ from typing import Any
 
 from rvc_bt.commands._arg_checks import int_at_least, positive_finite, writable_file, writable_folder
 from rvc_bt.commands.sim import parse_motion
+from rvc_bt.errors import UsageError
 from rvc_bt.summary_file import write_summary
 
 NAME = "bench"
@@ -40,6 +41,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-record", action="store_true", help="trials: do not record each trial")
 
 
+def _defaults_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)
+    return parser
+
+
+_DEFAULTS_PARSER = _defaults_parser()  # the flags' defaults, to tell which ones a command line set
+
+
 def _print_stat(name: str, stat: dict[str, Any], unit: str) -> None:
     if stat.get("median") is None:
         print(f"  {name:<18} (no samples)")
@@ -48,12 +58,37 @@ def _print_stat(name: str, stat: dict[str, Any], unit: str) -> None:
           f"p99 {stat['p99']:9.1f}  max {stat['max']:9.1f} {unit}")
 
 
+# The flags (argparse dests) each bench reads besides --seed and --json; any other one set is refused.
+_USES = {
+    "mpc": ("procedures", "horizon"),
+    "sim": ("duration", "repeat"),
+    "trials": ("trials", "tree", "motion", "out", "workers", "no_record"),
+    "latency": ("trials", "tree"),
+    "soak": ("trials", "tree"),
+}
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _refuse_unused_flags(args: argparse.Namespace, defaults: argparse.Namespace) -> None:
+    """A flag the chosen bench does not read (`bench mpc --tree T`) is an error, not silently ignored."""
+    unused = [dest for which, dests in _USES.items() if which != args.which for dest in dests
+              if dest not in _USES[args.which] and getattr(args, dest) != getattr(defaults, dest)]
+    if unused:
+        named = ", ".join(f"{_flag(d)} (used by bench {', '.join(w for w, ds in _USES.items() if d in ds)})"
+                          for d in dict.fromkeys(unused))
+        raise UsageError(f"bench {args.which} does not use {named}")
+
+
 def _check_flags(args: argparse.Namespace) -> None:
     """Refuse bad values before any bench starts (UsageError, exit 2), so none is lost to a late traceback.
 
-    Every numeric flag is checked whichever bench runs (their defaults all pass); the output folder only
-    for `trials`, the one bench that writes there.
+    A flag the chosen bench does not read is refused; every numeric flag is checked whichever bench runs
+    (their defaults all pass); the output folder only for `trials`, the one bench that writes there.
     """
+    _refuse_unused_flags(args, _DEFAULTS_PARSER.parse_args([args.which]))
     int_at_least("--seed", args.seed, 0)  # numpy's generators and the simulator's eyes take seeds >= 0
     int_at_least("--procedures", args.procedures, 1)
     int_at_least("--horizon", args.horizon, 1)

@@ -26,8 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rvc_bt.executive.snapshot_view import render_snapshot
     from rvc_bt.recording.reader import read_recording
-    from rvc_bt.replay.player import render_tree, republish, tree_at
+    from rvc_bt.replay.player import republish, tree_at
     from rvc_bt.transport.keys import Keys
     from rvc_bt.transport.session import open_session
 
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"--- t = {t:.2f} s ---")
             if t > end_s + 1e-9:
                 print(f"(t is past the end of the recording, {end_s:.1f} s: showing the last tree)")
-            print(render_tree(snap) if snap else "(no snapshot yet)")
+            print(render_snapshot(snap) if snap else "(no snapshot yet)")  # as `watch` prints it
         return 0
     session = open_session(TransportConfig.from_args(args))
     try:

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from rvc_bt.tree.load import check_tree
+from rvc_bt.tree.load import NO_ABORT_NOTE, check_tree
 from rvc_bt.tree.registry import Registry
 
 NAME = "validate"
@@ -35,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
                 sys.stdout.write(f"{problem}\n")
         else:
             sys.stdout.write(f"{path}: ok\n")
+            if checked.abort_spec is None:
+                sys.stderr.write(f"{path}: note: {NO_ABORT_NOTE}\n")
     if bad:
         sys.stderr.write(f"rvc-bt validate: {bad} of {len(args.trees)} tree file(s) invalid\n")
         return 2

@@ -61,6 +61,7 @@ class DeviceLink:
         would otherwise stall a device that waits for it.
         """
         deadline = time.monotonic() + timeout_s
+        before = self.states.latest()
         state = None
         while state is None:
             left = deadline - time.monotonic()
@@ -72,7 +73,7 @@ class DeviceLink:
                 resend()
         if state is None:
             raise DeviceError(f"robot: no state newer than seq {after_seq} on {self.keys.robot_state!r} "
-                              f"within {timeout_s:.1f} s (is the robot device running?)")
+                              f"within {timeout_s:.1f} s ({_why_silent(before, self.states.latest(), after_seq)})")
         return state
 
     def wait_frame(self, min_stamp_s: float, timeout_s: float) -> Frame | None:
@@ -89,3 +90,15 @@ class DeviceLink:
         for item in (self.states, self.frames, self.goals, self.commands, self.snapshots, self.estops):
             item.close()
         self.session.close()
+
+
+def _why_silent(before: RobotState | None, latest: RobotState | None, after_seq: int) -> str:
+    """What the robot's last states say about why none newer came: it restarted (its seq went back), it
+    refuses our commands (another sender owns it), or nothing at all (is it running?)."""
+    if latest is not None and latest.seq < after_seq:
+        return (f"the device restarted: its state seq went back to {latest.seq}; start the trial again")
+    if latest is not None and before is not None and latest.rejected_commands > before.rejected_commands:
+        return (f"the robot refused {latest.rejected_commands - before.rejected_commands} of our commands "
+                "meanwhile: another sender may own it (a second executive, a calibration); wait for it to "
+                "finish or release it with `rvc-bt estop` then `rvc-bt estop --reset`")
+    return "is the robot device running?"

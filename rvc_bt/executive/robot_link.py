@@ -9,6 +9,8 @@ does in a tick, exactly one command goes out when the tick ends (`flush`): the l
 from __future__ import annotations
 
 import math
+import os
+import socket
 import time
 from dataclasses import dataclass, field
 
@@ -33,6 +35,12 @@ class CommandLog:
     last_reason: str = ""
     history: list[tuple[int, tuple[float, ...]]] = field(default_factory=list)
     keep_history: bool = False
+
+
+def executive_sender() -> str:
+    """This process's sender name on robot commands: "executive@HOST:PID". The device gives the robot to
+    the first sender and refuses the others, so two executives on one robot must not share a name."""
+    return f"executive@{socket.gethostname()}:{os.getpid()}"
 
 
 class RobotLink:

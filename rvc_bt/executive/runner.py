@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import py_trees
 
@@ -20,7 +21,7 @@ from rvc_bt.executive import interrupt
 from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.executive.gc_policy import TickGc
 from rvc_bt.executive.robot_link import RobotLink
-from rvc_bt.executive.snapshot import SnapshotStream
+from rvc_bt.executive.snapshot import SnapshotStream, describe_tree
 from rvc_bt.log import get_logger
 from rvc_bt.transport.codec import Frame, RobotCommand, RobotState
 from rvc_bt.transport.frame_timing import frame_due
@@ -69,6 +70,8 @@ class Executive:
         self.abort_root = abort_root
         self.abort_budget_s = abort_budget_s
         self.abort_status: str | None = None
+        self._halted_nodes: list[dict[str, Any]] | None = None  # the main tree as it stood when halted
+        self._abort_nodes: list[dict[str, Any]] | None = None  # the abort policy as it ended
         self.ticks = 0
         self._last_frame_seq = -1
         self.gc = TickGc()
@@ -90,6 +93,7 @@ class Executive:
         tree = py_trees.trees.BehaviourTree(self.root)
         started_wall = time.monotonic()
         start_stamp: float | None = None
+        budget = _Budget(max_duration_s)
         last_seq = -1
         status, reason = "failure", ""
         state: RobotState | None = None
@@ -110,8 +114,8 @@ class Executive:
                                        if n.feedback_message)
                     status, reason = "failure", detail or "the tree failed"
                     break
-                if state.stamp_s - start_stamp > max_duration_s:
-                    status, reason = "timeout", f"time budget of {max_duration_s:.0f} s spent"
+                if budget.spent(state.stamp_s, _waits_for_operator(self.root)):
+                    status, reason = "timeout", budget.describe()
                     break
         except KeyboardInterrupt:
             interrupt.take()  # handled: the abort policy runs, and only a second signal stops it
@@ -122,12 +126,16 @@ class Executive:
             _log.exception("run_error", error=repr(exc))
             status, reason = "failure", f"internal error: {type(exc).__name__}: {exc}"
         finally:
-            last_seq = self._halt(last_seq)
+            last_seq = self._halt(last_seq, status, reason)
+        final_root, final_nodes = self.root, self._halted_nodes
         if status in ("failure", "interrupted", "timeout") and self.abort_root is not None and state is not None:
             self.abort_status = self._run_abort(last_seq)
             reason += f"; abort policy: {self.abort_status}"
+            final_root, final_nodes = self.abort_root, self._abort_nodes
+        self._publish_final(status, reason, final_root, final_nodes)
         duration = 0.0 if state is None or start_stamp is None else state.stamp_s - start_stamp
-        _log.info("run_finished", status=status, reason=reason, ticks=self.ticks, duration_s=round(duration, 3))
+        _log.info("run_finished", status=status, reason=reason, ticks=self.ticks, duration_s=round(duration, 3),
+                  operator_wait_s=round(budget.operator_wait_s, 3))
         return RunOutcome(status, reason, self.ticks, duration, time.monotonic() - started_wall)
 
     def _tick(self, tree: py_trees.trees.BehaviourTree, root: py_trees.behaviour.Behaviour,
@@ -192,23 +200,42 @@ class Executive:
             _log.exception("abort_policy_error", error=repr(exc))
             outcome = f"failed (internal error: {type(exc).__name__}: {exc})"
         finally:
+            self._abort_nodes = describe_tree(self.abort_root)  # as it ended, before a stop resets it
             self._stop_tree(self.abort_root)
             self._send_zero("abort policy ended")
         _log.warning("abort_policy_end", outcome=outcome)
         return outcome
 
-    def _halt(self, last_seq: int) -> int:
-        """Stop whatever runs (terminate → zero velocity) and send that zero (`_send_zero`).
+    def _halt(self, last_seq: int, status: str, reason: str) -> int:
+        """Stop whatever runs (terminate → zero velocity) and send that zero (`_send_zero`); viewers get the
+        tree as it stood when halted (the stop resets a running tree's statuses), and an abort policy's
+        snapshots carry it as "after", with why it was halted.
 
         Returns the seq of the last state answered, so an abort policy continues from the next one.
         """
+        self._halted_nodes = describe_tree(self.root)
         self._stop_tree(self.root)
         nxt = self._send_zero("run ended")
+        if self.snapshots is not None:
+            self.snapshots.after = {"status": status, "reason": reason, "nodes": self._halted_nodes}
         if nxt is None:
             return last_seq
         if self.snapshots is not None:
-            self.snapshots.maybe_publish(self.ticks, nxt.stamp_s, self.entries(), force=True)
+            self.snapshots.maybe_publish(self.ticks, nxt.stamp_s, self.entries(), force=True,
+                                         nodes=self._halted_nodes)
         return nxt.seq
+
+    def _publish_final(self, status: str, reason: str, root: py_trees.behaviour.Behaviour,
+                       nodes: list[dict[str, Any]] | None) -> None:
+        """The trial's last snapshot ("ended": status and reason), whatever happened to the device."""
+        if self.snapshots is None:
+            return
+        state = self.robot.state
+        try:
+            self.snapshots.publish_final(self.ticks, 0.0 if state is None else state.stamp_s, self.entries(),
+                                         {"status": status, "reason": reason}, root=root, nodes=nodes)
+        except Exception as exc:  # a viewer's snapshot must never turn a finished trial into a crash
+            _log.warning("final_snapshot_failed", error=repr(exc))
 
     @staticmethod
     def _stop_tree(root: py_trees.behaviour.Behaviour) -> None:
@@ -240,6 +267,41 @@ class Executive:
         self.robot.stop(reason)
         self.robot.flush()
         return nxt
+
+
+class _Budget:
+    """The procedure's time budget on the device clock, leaving out ticks spent waiting for a person (a
+    goal click): a lockstep clock runs ~10x faster than the person, so it would spend the budget on the wait."""
+
+    def __init__(self, max_duration_s: float) -> None:
+        self.max_duration_s = max_duration_s
+        self.used_s = 0.0
+        self.operator_wait_s = 0.0
+        self._last_stamp_s: float | None = None
+
+    def spent(self, stamp_s: float, waiting: bool) -> bool:
+        """Count the time since the last tick (as a wait or as the procedure's); whether the budget is spent."""
+        if self._last_stamp_s is not None:
+            dt = max(stamp_s - self._last_stamp_s, 0.0)
+            if waiting:
+                self.operator_wait_s += dt
+            else:
+                self.used_s += dt
+        self._last_stamp_s = stamp_s
+        return self.used_s > self.max_duration_s
+
+    def describe(self) -> str:
+        text = f"time budget of {self.max_duration_s:.0f} s spent"
+        if self.operator_wait_s > 0.0:
+            text += f" (not counting {self.operator_wait_s:.1f} s waiting for a goal)"
+        return text
+
+
+def _waits_for_operator(root: py_trees.behaviour.Behaviour) -> bool:
+    """Whether the running skill (the tree's tip) is waiting for a person."""
+    tip = root.tip()
+    return bool(getattr(tip, "waiting_for_operator", False)) and tip is not None \
+        and tip.status == py_trees.common.Status.RUNNING
 
 
 def _note_failures(root: py_trees.behaviour.Behaviour, failures: dict[str, str]) -> None:

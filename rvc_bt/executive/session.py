@@ -16,14 +16,14 @@ from typing import Any
 import numpy as np
 
 from rvc_bt.control.mpc import MpcSettings, RcmMpc
-from rvc_bt.errors import UsageError
+from rvc_bt.errors import DeviceError, UsageError
 from rvc_bt.executive.context import Context
 from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.executive.goal_picker import on_a_vein, pick_goal
 from rvc_bt.executive.heap import fix_mmap_threshold
 from rvc_bt.executive.mpc_prepare import PrepareMpc
 from rvc_bt.executive.perception_pipeline import PerceptionPipeline
-from rvc_bt.executive.robot_link import RobotLink
+from rvc_bt.executive.robot_link import RobotLink, executive_sender
 from rvc_bt.executive.runner import Executive, RunOutcome
 from rvc_bt.executive.snapshot import SnapshotStream
 from rvc_bt.log import bind_trial, get_logger
@@ -33,7 +33,7 @@ from rvc_bt.perception.contact_ncc import NccContactDetector
 from rvc_bt.perception.tip_tracker import TipTracker
 from rvc_bt.plugins.base import Plugin
 from rvc_bt.transport.session import TransportConfig
-from rvc_bt.tree.load import LoadedTree
+from rvc_bt.tree.load import NO_ABORT_NOTE, LoadedTree
 
 _log = get_logger("trial")
 
@@ -95,6 +95,8 @@ def run_trial(options: TrialOptions) -> TrialResult:
 
     fix_mmap_threshold()  # frames freed go back to the OS: flat memory over many trials (heap.py)
     trial_id = bind_trial()
+    if options.tree.abort is None:
+        _log.warning("no_abort_policy", tree=options.tree.name, note=NO_ABORT_NOTE)
     sim_proc: subprocess.Popen[str] | None = None
     transport = options.transport
     embedded = transport is None
@@ -135,7 +137,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
             from rvc_bt.puncture.detector import PunctureDetector
 
             puncture_detector = PunctureDetector(options.weights_file)
-        robot = RobotLink(link.commands, model.nq, lockstep=not options.realtime)
+        robot = RobotLink(link.commands, model.nq, lockstep=not options.realtime, sender=executive_sender())
         mpc = RcmMpc(model, MpcSettings(latency_steps=options.latency_steps))
         context = Context(robot=robot, model=model, mpc=mpc, camera=camera, calibration=calibration,
                           tracker=TipTracker(), contact_detector=NccContactDetector(),
@@ -146,17 +148,21 @@ def run_trial(options: TrialOptions) -> TrialResult:
                 node.setup(context=context)
         pipeline = PerceptionPipeline(context)
         first = link.wait_state(-1, 20.0)
-        frame = link.wait_frame(first.stamp_s, 20.0)
-        if frame is not None:
-            pipeline(frame, first)
+        # The newest frame, also when it is from the step before (a device idling at an odd lockstep step has
+        # no frame at the state's own stamp, and none comes until a command steps it).
+        frame = link.wait_frame(first.stamp_s - 1.0 / camera.frame_rate_hz - 1e-6, 20.0)
+        if frame is None:
+            raise DeviceError(f"camera: no frame on {link.keys.frame!r} within 20 s of robot state seq "
+                              f"{first.seq} (is the camera publishing?)")
+        pipeline(frame, first)
         if context.goal_px is not None:
             u, v = context.goal_px
             if not (0 <= u < camera.width and 0 <= v < camera.height):
                 raise UsageError(f"--goal {u:g},{v:g}: off the {camera.width}x{camera.height} image")
-            if frame is not None and options.require_vein and not on_a_vein(frame.image, context.goal_px):
+            if options.require_vein and not on_a_vein(frame.image, context.goal_px):
                 raise UsageError(f"--goal {u:g},{v:g}: not on a vein in the first frame (no vessel within 4 px); "
                                  "click on a vein, or pass --allow-off-vein for a deliberate target")
-        elif embedded and frame is not None and not options.goal_from_console:
+        elif embedded and not options.goal_from_console:
             tip = context.perception.tip
             if tip is not None and tip.uv_px is not None:
                 tip_uv = tip.uv_px

@@ -59,16 +59,29 @@ class SnapshotStream:
         self._last_signature: tuple[tuple[Any, ...], ...] | None = None
         self._last_sent_wall = 0.0
         self.sent = 0
+        # While an abort policy runs: why the main tree was halted and its nodes as they stood then
+        # ({"status", "reason", "nodes"}), sent with every abort-phase snapshot as "after".
+        self.after: dict[str, Any] | None = None
 
     def snapshot(self, tick: int, stamp_s: float, entries: dict[str, Any], changed: bool,
-                 root: py_trees.behaviour.Behaviour | None = None) -> dict[str, Any]:
+                 root: py_trees.behaviour.Behaviour | None = None, nodes: list[dict[str, Any]] | None = None,
+                 ended: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The snapshot of `root` (default: the main tree); `nodes` replaces its live node records (a tree
+        as it stood before a halt reset its statuses); `ended` ({"status", "reason"}) marks the trial's last."""
         top = root if root is not None else self.root
-        return {"version": SNAPSHOT_VERSION, "trial_id": self.trial_id, "tree": self.tree_name, "tick": tick,
-                "stamp_s": stamp_s, "changed": changed, "phase": "abort" if top is not self.root else "main",
-                "nodes": describe_tree(top), "entries": entries}
+        phase = "abort" if top is not self.root else "main"
+        out = {"version": SNAPSHOT_VERSION, "trial_id": self.trial_id, "tree": self.tree_name, "tick": tick,
+               "stamp_s": stamp_s, "changed": changed, "phase": phase,
+               "nodes": describe_tree(top) if nodes is None else nodes, "entries": entries}
+        if phase == "abort" and self.after is not None:
+            out["after"] = self.after
+        if ended is not None:
+            out["ended"] = ended
+        return out
 
     def maybe_publish(self, tick: int, stamp_s: float, entries: dict[str, Any], force: bool = False,
-                      root: py_trees.behaviour.Behaviour | None = None) -> bool:
+                      root: py_trees.behaviour.Behaviour | None = None,
+                      nodes: list[dict[str, Any]] | None = None) -> bool:
         """Publish when the tree (or `root`, e.g. the abort policy) changed or the heartbeat is due."""
         top = root if root is not None else self.root
         signature = tuple((n.id, n.status, n.feedback_message) for n in top.iterate())  # no str(uuid): cheap
@@ -76,8 +89,20 @@ class SnapshotStream:
         now = time.monotonic()
         if not (force or changed or now - self._last_sent_wall >= self.heartbeat_s):
             return False
-        self._publish(self.snapshot(tick, stamp_s, entries, changed, top))
+        self._send(self.snapshot(tick, stamp_s, entries, changed, top, nodes), signature, now)
+        return True
+
+    def publish_final(self, tick: int, stamp_s: float, entries: dict[str, Any], ended: dict[str, Any],
+                      root: py_trees.behaviour.Behaviour | None = None,
+                      nodes: list[dict[str, Any]] | None = None) -> None:
+        """The trial's last snapshot: the tree as it ended, with `ended` = {"status", "reason"}, so a
+        viewer knows the trial is over (also when the device was lost and nothing else comes)."""
+        top = root if root is not None else self.root
+        signature = tuple((n.id, n.status, n.feedback_message) for n in top.iterate())
+        self._send(self.snapshot(tick, stamp_s, entries, True, top, nodes, ended), signature, time.monotonic())
+
+    def _send(self, snapshot: dict[str, Any], signature: tuple[tuple[Any, ...], ...], now: float) -> None:
+        self._publish(snapshot)
         self._last_signature = signature
         self._last_sent_wall = now
         self.sent += 1
-        return True

@@ -52,12 +52,18 @@ def _node_line(node: dict[str, Any], depth: int, colour: bool) -> str:
     return f"{COLOURS.get(status, '')}{text}\x1b[0m" if colour else text
 
 
-def render_snapshot(snapshot: Any, colour: bool = False) -> str:
-    """The tree of a snapshot as indented text, then its entries; never raises on a malformed snapshot."""
-    if not isinstance(snapshot, dict):
-        return f"(malformed snapshot: a {type(snapshot).__name__}, expected a JSON object)"
-    lines = [_header(snapshot)]
-    nodes, reason = _usable_nodes(snapshot.get("nodes"))
+def _outcome(raw: Any) -> tuple[str, str] | None:
+    """(status, reason) of an "ended" or "after" record; None when it is absent or not a usable one."""
+    if not isinstance(raw, dict) or not isinstance(raw.get("status"), str):
+        return None
+    reason = raw.get("reason")
+    return raw["status"], reason if isinstance(reason, str) else ""
+
+
+def _tree_lines(raw_nodes: Any, colour: bool) -> list[str]:
+    """One line per node, depth-first from the roots; `(malformed snapshot: …)` lines for what cannot be drawn."""
+    lines: list[str] = []
+    nodes, reason = _usable_nodes(raw_nodes)
     if reason:
         lines.append(f"(malformed snapshot: {reason})")
     roots = [n for n in nodes.values() if n.get("parent") is None]
@@ -77,6 +83,28 @@ def render_snapshot(snapshot: Any, colour: bool = False) -> str:
         for child_id in reversed(child_ids):
             if isinstance(child_id, str | int) and child_id in nodes and child_id not in seen:
                 stack.append((nodes[child_id], depth + 1))
+    return lines
+
+
+def render_snapshot(snapshot: Any, colour: bool = False) -> str:
+    """The tree of a snapshot as indented text, then its entries; never raises on a malformed snapshot.
+
+    A trial's last snapshot ("ended") starts with how it ended; an abort policy's ("phase" abort, with
+    "after") says why the main tree was halted, and shows that tree as it stood then below the policy's.
+    """
+    if not isinstance(snapshot, dict):
+        return f"(malformed snapshot: a {type(snapshot).__name__}, expected a JSON object)"
+    lines = [_header(snapshot)]
+    ended = _outcome(snapshot.get("ended"))
+    if ended is not None:
+        lines.append(f"TRIAL ENDED: {ended[0]}" + (f" — {ended[1]}" if ended[1] else ""))
+    after = _outcome(snapshot.get("after")) if snapshot.get("phase") == "abort" else None
+    if after is not None:
+        lines.append(f"ABORT POLICY — after {after[0]}" + (f": {after[1]}" if after[1] else ""))
+    lines += _tree_lines(snapshot.get("nodes"), colour)
+    if after is not None:
+        lines.append("main tree when halted:")
+        lines += ["    " + line for line in _tree_lines(snapshot["after"].get("nodes"), colour)]
     entries = snapshot.get("entries")
     if isinstance(entries, dict) and entries:
         pairs = sorted(entries.items(), key=lambda kv: str(kv[0]))

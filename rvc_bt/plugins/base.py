@@ -64,6 +64,10 @@ class Skill(Plugin):
 
     kind: ClassVar[str] = "skill"
     requires: ClassVar[tuple[str, ...]] = ("robot",)
+    # True while the skill waits for a person (a goal click): those ticks are not part of the procedure's
+    # time budget (`--max-duration`), which a lockstep clock would otherwise spend ~10x faster than the
+    # person's wall-clock seconds.
+    waiting_for_operator: bool = False
 
     def initialise(self) -> None:
         self._fault: str | None = None

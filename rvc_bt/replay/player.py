@@ -1,12 +1,15 @@
 """Step through a recorded trial and republish it: frames, robot states and tree snapshots on their keys.
 
-Like drivers/replay_video.py, messages go out on an absolute schedule (recorded time / speed from the
+The camera info queryable answers from the recorded frames (size, px/mm, frame rate). Like
+drivers/replay_video.py, messages go out on an absolute schedule (recorded time / speed from the
 start), so a slow decode does not accumulate drift; viewers (`rvc-bt watch`, the console) cannot tell a
 replay from a live trial.
 """
 
 from __future__ import annotations
 
+import itertools
+import statistics
 import threading
 import time
 from typing import Any
@@ -14,8 +17,8 @@ from typing import Any
 import zenoh
 
 from rvc_bt.recording.reader import Recording
-from rvc_bt.transport.bus import TypedPublisher
-from rvc_bt.transport.codec import Frame, JsonMessage, RobotState
+from rvc_bt.transport.bus import TypedPublisher, serve
+from rvc_bt.transport.codec import CameraInfo, Frame, JsonMessage, RobotState
 from rvc_bt.transport.keys import Keys
 
 
@@ -34,24 +37,6 @@ def tree_at(rec: Recording, t_s: float) -> dict[str, Any] | None:
     return best
 
 
-def render_tree(snapshot: dict[str, Any]) -> str:
-    """Indented text of a snapshot: one node a line with its status and feedback."""
-    nodes = {n["id"]: n for n in snapshot.get("nodes", [])}
-    roots = [n for n in nodes.values() if n.get("parent") is None]
-    lines: list[str] = []
-
-    def walk(node: dict[str, Any], depth: int) -> None:
-        message = f" — {node['message']}" if node.get("message") else ""
-        lines.append(f"{'  ' * depth}{node['name']} [{node['type']}] {node['status']}{message}")
-        for child in node.get("children", []):
-            if child in nodes:
-                walk(nodes[child], depth + 1)
-
-    for root in roots:
-        walk(root, 0)
-    return "\n".join(lines)
-
-
 def republish(rec: Recording, session: zenoh.Session, keys: Keys, stop: threading.Event, speed: float = 1.0,
               wait_for_subscriber_s: float = 0.0) -> dict[str, int]:
     """Publish the recording's frames, states and snapshots in recorded order and timing (blocks).
@@ -67,6 +52,8 @@ def republish(rec: Recording, session: zenoh.Session, keys: Keys, stop: threadin
     pubs = {"frame": TypedPublisher(session, keys.frame), "state": TypedPublisher(session, keys.robot_state),
             "snapshot": TypedPublisher(session, keys.bt_snapshot)}
     counts = dict.fromkeys(pubs, 0)
+    info = recorded_camera_info(rec)
+    camera_info = serve(session, keys.camera_info, lambda: info) if info is not None else None
     try:
         if wait_for_subscriber_s > 0:
             pubs["frame"].wait_for_subscribers(wait_for_subscriber_s)
@@ -91,4 +78,20 @@ def republish(rec: Recording, session: zenoh.Session, keys: Keys, stop: threadin
     finally:
         for pub in pubs.values():
             pub.close()
+        if camera_info is not None:
+            camera_info.undeclare()
     return counts
+
+
+def recorded_camera_info(rec: Recording) -> CameraInfo | None:
+    """The camera info a viewer queries, from the recorded frames: size, px/mm and the median frame rate
+    (None for a recording without frames)."""
+    headers = rec.topics.get("/rvc/camera/frame_header", [])
+    if not headers:
+        return None
+    first = headers[0][1]
+    stamps = sorted({float(h["stamp_s"]) for _, h in headers})
+    gaps = [b - a for a, b in itertools.pairwise(stamps) if b > a]
+    rate_hz = 1.0 / statistics.median(gaps) if gaps else 30.0
+    return CameraInfo(width=int(first["width"]), height=int(first["height"]), px_per_mm=float(first["px_per_mm"]),
+                      frame_rate_hz=round(rate_hz, 3), name="replay")

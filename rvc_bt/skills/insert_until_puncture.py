@@ -2,11 +2,13 @@
 
 The axis is fixed at the start (the tip segment's direction from kinematics); the MPC keeps the tip on
 that line. `max_depth_um` bounds the insertion: reaching it without a detection is a FAILURE, never a
-push through the vein's lower wall.
+push through the vein's lower wall. It refuses to start (FAILURE, no motion) unless a contact was detected
+and the tip is still near it (`require_contact`).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import py_trees
 from pydantic import Field
 
@@ -20,6 +22,11 @@ class InsertUntilPunctureParams(PluginParams):
     speed_mm_s: float = Field(0.2, gt=0, le=0.5,
                               description="insertion speed along the tip axis (mm/s); `eval puncture` uses 0.2")
     max_depth_um: float = Field(300.0, gt=0, le=1000, description="fail when no puncture within this depth (µm)")
+    require_contact: bool = Field(True, description="refuse to insert (FAILURE, no motion) unless a contact was "
+                                                    "detected (`contact_tip_m`) and the tip is still near it")
+    max_from_contact_um: float = Field(50.0, gt=0, le=500,
+                                       description="with require_contact: how far the tip may be from the contact "
+                                                   "point when the insertion starts (µm)")
 
 
 class InsertUntilPuncture(Skill):
@@ -32,6 +39,7 @@ class InsertUntilPuncture(Skill):
     def start(self) -> None:
         ctx = self.context
         kin = ctx.kinematics()
+        self._refusal = self._contact_problem(kin.tip_m)
         self._start_m = kin.tip_m.copy()
         self._axis = kin.tip_axis.copy()
         self._line = PathConstraint.line(self._start_m, self._axis)
@@ -43,11 +51,30 @@ class InsertUntilPuncture(Skill):
         ctx.shared.update(puncture_armed=True, puncture_detected=False, insertion_start_m=self._start_m.tolist(),
                           insertion_axis=self._axis.tolist(), insertion_depth_um=0.0)
 
+    def _contact_problem(self, tip_m: np.ndarray) -> str:
+        """Why inserting from here would be unsafe ("" when it is not): an insertion that starts without a
+        detected contact (a reordered tree, a failed lowering) would push the needle on through air or tissue,
+        and the CNN may then read anything as a puncture."""
+        if not self.params.require_contact:
+            return ""
+        contact = self.context.shared.get("contact_tip_m")
+        if contact is None:
+            return "no contact detected before the insertion (lower until contact first)"
+        away_um = float(np.linalg.norm(np.asarray(contact, float) - tip_m)) * 1e6
+        if away_um > self.params.max_from_contact_um:
+            return (f"the tip is {away_um:.0f} µm from the detected contact point (at most "
+                    f"{self.params.max_from_contact_um:g} µm): lower until contact again")
+        return ""
+
     def depth_m(self) -> float:
         return float((self.context.kinematics().tip_m - self._start_m) @ self._axis)
 
     def step(self) -> py_trees.common.Status:
         ctx = self.context
+        if self._refusal:
+            ctx.robot.stop("insert: refused")
+            self.feedback_message = f"refused: {self._refusal}"
+            return py_trees.common.Status.FAILURE
         depth = self.depth_m()
         ctx.shared["insertion_depth_um"] = round(depth * 1e6, 2)
         if ctx.perception.errors > self._errors_at_start:

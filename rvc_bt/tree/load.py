@@ -22,6 +22,11 @@ from rvc_bt.tree.source import Loc, Problem
 from rvc_bt.tree.spec import NodeSpec
 from rvc_bt.tree.validate import Validator
 
+# Said of a valid tree without `abort:` (also when its root includes a tree that has one: only the
+# including file's counts, docs/trees.md), by `validate` and when a run starts.
+NO_ABORT_NOTE = ("no abort policy: a failure, timeout or Ctrl-C only stops the robot, nothing retracts "
+                 "(add `abort: {include: abort_policy.yaml}`; docs/trees.md)")
+
 
 @dataclass
 class CheckedTree:
