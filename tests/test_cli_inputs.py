@@ -45,8 +45,11 @@ def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     (["--seed", "-1"], "--seed -1"),
     # a value list starting with a minus sign reaches the flag's own check (argparse took it for an option)
     (["--motion", "-5,0.3"], "--motion '-5,0.3': expected amplitude 0..1000 µm"),
+    # an external simulator's eye moves as it was started: --motion here would be silently ignored
+    (["--motion", "50,0.3", "--connect", "tcp/127.0.0.1:7999"],
+     "--motion 50,0.3: eye motion belongs to the simulator; with --connect start it as `rvc-bt sim --motion"),
 ], ids=["duration-nan", "duration-negative", "duration-zero", "duration-inf", "motion-malformed",
-        "motion-out-of-range", "seed-negative", "motion-negative-list"])
+        "motion-out-of-range", "seed-negative", "motion-negative-list", "motion-with-connect"])
 def test_run_refuses_bad_values_before_a_simulator_starts(flags: list[str], words: str, nothing_starts: list[str],
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     err = _refused(["run", TREE, "--no-record", *flags], capsys)

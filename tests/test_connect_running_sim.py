@@ -5,8 +5,10 @@ instead of driving the robot too. Real simulator process, real Zenoh."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -89,3 +91,23 @@ def test_an_idle_lockstep_simulator_repeats_its_state_with_the_commands_it_refus
     finally:
         client.close()
     assert repeat is not None, "the idle repeats never showed the refused command"
+
+
+def test_an_executive_started_before_its_simulator_waits_for_it(tmp_path: Path) -> None:
+    """Start order is the user's: the run waits for the devices (and says so) instead of failing at 10 s,
+    which Zenoh's reconnect back-off could reach even with the simulator up after 5 s."""
+    endpoint = free_loopback_endpoint()
+    out = tmp_path / "late.json"
+    run = subprocess.Popen([sys.executable, "-m", "rvc_bt.cli", "--log-format", "json", "run",
+                            str(ROOT / "trees/navigate_only.yaml"), "--connect", endpoint, "--goal", "console",
+                            "--set", "goal.timeout_s=5", "--no-record", "--json", str(out)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    time.sleep(6.0)
+    proc = start_simulator(["--seed", str(SEED), "--listen", endpoint])
+    try:
+        _, err = run.communicate(timeout=120)
+    finally:
+        stop_simulator(proc)
+    assert '"waiting_for_devices"' in err
+    # it reached the device and ran the tree: the goal wait (nobody clicks) is what ends it
+    assert json.loads(out.read_text())["reason"].startswith("goal: no goal within 5 s"), err[-2000:]

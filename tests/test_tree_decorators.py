@@ -41,7 +41,7 @@ def test_timeout_fails_and_halts_the_running_child(tmp_path: Path) -> None:
     assert bt.root.status == Status.FAILURE
     assert child.status == Status.INVALID
     assert isinstance(child, Move) and child.ended == [Status.INVALID]
-    assert context.robot.stops == ["forever: INVALID"]  # the skill base commands zero velocity
+    assert context.robot.stops == ["forever: halted"]  # the skill base commands zero velocity
 
 
 def test_retry_reruns_a_failing_child_num_failures_times(tmp_path: Path) -> None:
@@ -116,7 +116,7 @@ def test_guard_halts_the_running_child_in_the_same_tick(tmp_path: Path, kind: st
     assert child.status == Status.INVALID
     assert child.count == 2  # not ticked again once the condition failed
     assert child.ended == [Status.INVALID]
-    assert context.robot.stops == ["navigate: INVALID"]
+    assert context.robot.stops == ["navigate: halted"]
     assert guard.failed_condition is tree.nodes["fresh"]
     assert "'fresh'" in guard.feedback_message
 

@@ -78,7 +78,7 @@ def test_the_guard_halts_the_plugin_skill_when_the_budget_runs_out(site: Path, t
     tree.write_text((PKG / "trees" / "count.yaml").read_text().replace("max_ticks: 10", "max_ticks: 2"))
     result = run(site, "run_tree.py", str(tree))
     assert result.returncode == 1
-    assert result.stdout.strip() == "status=FAILURE ticks=3 counts={'counter': 2} stops=['counter: INVALID']"
+    assert result.stdout.strip() == "status=FAILURE ticks=3 counts={'counter': 2} stops=['counter: halted']"
 
 
 def test_the_example_plugins_run_in_the_real_executive_on_the_simulator(site: Path, tmp_path: Path) -> None:

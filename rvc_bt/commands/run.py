@@ -26,7 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulator seed (eye, veins, noise); embedded simulator default 0. With --connect "
                              "it is only what the recording and summary say when the simulator does not report one")
     parser.add_argument("--goal", help="goal pixel X,Y, or `console` to wait for a click in the web console; "
-                                       "default: a vein near the tip, found in the first frame")
+                                       "default: with the embedded simulator a vein near the tip, found in the "
+                                       "first frame; with --connect (a real device) wait for a click: a person "
+                                       "chooses the target")
     parser.add_argument("--allow-off-vein", action="store_true",
                         help="accept a --goal that is not on a vein (refused by default, before anything moves)")
     parser.add_argument("--realtime", action="store_true", help="wall-clock time instead of lockstep")
@@ -75,6 +77,9 @@ def _check_flags(args: argparse.Namespace) -> None:
     positive_finite("--max-duration", args.max_duration)
     if args.motion is not None:
         parse_motion(args.motion)
+        if args.connect or args.zenoh_config:  # the eye is the external simulator's: it would be ignored
+            raise UsageError(f"--motion {args.motion}: eye motion belongs to the simulator; with --connect start "
+                             f"it as `rvc-bt sim --motion {args.motion}`")
     if args.keep_console and args.console is None:
         raise UsageError("--keep-console: keeps the console of --console PORT open after the trial; "
                          "add --console PORT (or leave --keep-console out)")
@@ -127,7 +132,9 @@ def run(args: argparse.Namespace) -> int:
         from rvc_bt.recording.attach import RecordingAttachment
 
         recording.parent.mkdir(parents=True, exist_ok=True)
-        attachment = RecordingAttachment(recording, {"seed": seed, "tree": str(args.tree)})
+        attachment = RecordingAttachment(recording, {"seed": seed, "tree": str(args.tree),
+                                                     "overrides": list(args.overrides),
+                                                     "params": tree.parameters()})
         options.attach = attachment
     console = None
     if args.console is not None:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import zenoh
 
 from rvc_bt.errors import DeviceError
+from rvc_bt.log import get_logger
 from rvc_bt.model.description import RobotDescription
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query
 from rvc_bt.transport.codec import CameraInfo, EStop, Frame, Goal, JsonMessage, RobotState
@@ -24,6 +25,11 @@ from rvc_bt.transport.session import TransportConfig, open_session
 # A lockstep device republishes its state every 0.2 s while it waits (sim.server.REPUBLISH_PERIOD_S);
 # a command unanswered for longer than that is presumed lost.
 RESEND_AFTER_S = 0.25
+# How long a trial waits for its devices to answer (an executive may be started before them), and after
+# how long it says so.
+DEVICE_WAIT_S = 30.0
+_QUIET_WAIT_S = 3.0
+_log = get_logger("device_link")
 
 
 @dataclass(frozen=True)
@@ -47,10 +53,23 @@ class DeviceLink:
         self.snapshots = TypedPublisher(self.session, self.keys.bt_snapshot)
         self.estops = TypedPublisher(self.session, self.keys.estop, express=True, reliable_delivery=True)
 
-    def fetch_info(self, timeout_s: float = 10.0) -> DeviceInfo:
-        """Query the robot description and camera info (blocks; DeviceError naming the silent key)."""
-        description = query(self.session, self.keys.robot_description, RobotDescription, timeout_s)
-        camera = query(self.session, self.keys.camera_info, CameraInfo, timeout_s)
+    def fetch_info(self, timeout_s: float = DEVICE_WAIT_S) -> DeviceInfo:
+        """Query the robot description and camera info (blocks; DeviceError naming the silent key).
+
+        Waits up to `timeout_s` for devices that are still starting (an executive started first, Zenoh's
+        reconnect back-off reaching several seconds), and says after a few seconds what it waits for.
+        """
+        try:
+            description = query(self.session, self.keys.robot_description, RobotDescription,
+                                min(timeout_s, _QUIET_WAIT_S))
+        except DeviceError:
+            if timeout_s <= _QUIET_WAIT_S:
+                raise
+            _log.warning("waiting_for_devices", key=self.keys.robot_description, up_to_s=timeout_s,
+                         hint="start the robot/simulator (`rvc-bt sim --listen EP`) and check --connect/--ns")
+            description = query(self.session, self.keys.robot_description, RobotDescription,
+                                timeout_s - _QUIET_WAIT_S)
+        camera = query(self.session, self.keys.camera_info, CameraInfo, min(timeout_s, 10.0))
         return DeviceInfo(description=description, camera=camera)
 
     def wait_state(self, after_seq: int, timeout_s: float, resend: Callable[[], object] | None = None,

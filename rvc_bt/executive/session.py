@@ -175,8 +175,9 @@ def run_trial(options: TrialOptions) -> TrialResult:
                                         approach_from_uv_px=(float(trocar_uv[0]), float(trocar_uv[1])))
             _log.info("goal_chosen", goal_px=[round(c, 1) for c in context.goal_px], source="vein picker")
         if context.goal_px is None:  # a connected device, or --goal console: say what the tree waits for
-            _log.warning("waiting_for_goal", hint="click a vein in `rvc-bt console` (attached to this trial), or "
-                         "run again with --goal U,V", key=link.keys.ui_goal)
+            _log.warning("waiting_for_goal", hint="click a vein in a console attached to this trial (`rvc-bt run "
+                         "... --console PORT`, or `rvc-bt console --connect EP` to the device's or this run's "
+                         "--listen endpoint), or run again with --goal U,V", key=link.keys.ui_goal)
         on_tick = options.attach(link, context, trial_id) if options.attach is not None else None
         snapshots = SnapshotStream(options.tree.root, link.publish_snapshot, trial_id, options.tree.name)
         executive = Executive(options.tree.root, link, robot, pipeline, snapshots, context.entries,

@@ -91,7 +91,8 @@ class Skill(Plugin):
 
     def terminate(self, new_status: py_trees.common.Status) -> None:
         if self.context is not None and new_status != py_trees.common.Status.SUCCESS:
-            self.context.robot.stop(reason=f"{self.name}: {new_status.value}")
+            why = "halted" if new_status == py_trees.common.Status.INVALID else new_status.value.lower()
+            self.context.robot.stop(reason=f"{self.name}: {why}")
         self.on_end(new_status)
 
     @abstractmethod

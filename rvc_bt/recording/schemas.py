@@ -102,7 +102,10 @@ RVC_META = _object("rvc_bt.TrialMeta", "What was run: tree, seed, trial id, came
                    {"version": _INT, "trial_id": _STR, "tree": _STR,
                     "seed": {"type": ["integer", "null"], "description": "null: unknown (no simulator said)"},
                     "seed_source": {"type": "string", "enum": ["simulator", "--seed", "unknown"]},
-                    "px_per_mm": _NUM})
+                    "px_per_mm": _NUM,
+                    "overrides": {"type": "array", "items": _STR, "description": "the run's --set NODE.PARAM=V"},
+                    "params": {"type": "object", "description": "every skill's and condition's parameters as "
+                                                                "run (after --set): node name → {param: value}"}})
 
 # topic → schema: the recording's channels.
 TOPICS: dict[str, dict[str, Any]] = {

@@ -153,5 +153,6 @@ class Navigate(Skill):
         if self._lost and descending:
             self.feedback_message = "descending to the navigation height; tip not visible yet"
         else:
-            self.feedback_message = f"error {ctx.shared.get('nav_error_px', float('nan'))} px"
+            err = ctx.shared.get("nav_error_px")
+            self.feedback_message = "waiting for the tip in a frame" if err is None else f"error {err} px"
         return py_trees.common.Status.RUNNING

@@ -10,8 +10,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from py_trees.behaviour import Behaviour
+from pydantic import BaseModel
 
 from rvc_bt.errors import TreeError
 from rvc_bt.tree.build import build
@@ -50,6 +52,16 @@ class LoadedTree:
     specs: NodeSpec
     abort: Behaviour | None = None  # the abort policy, run when the tree fails or is interrupted
     abort_specs: NodeSpec | None = None  # the abort policy's specs (None when the file has none)
+
+    def parameters(self) -> dict[str, dict[str, Any]]:
+        """Every skill's and condition's parameters as they will run (after `--set`), by node name, JSON-ready:
+        what a recording keeps so that a trial says what it ran with."""
+        out: dict[str, dict[str, Any]] = {}
+        for name, node in self.nodes.items():
+            params = getattr(node, "params", None)
+            if isinstance(params, BaseModel):
+                out[name] = params.model_dump(mode="json")
+        return out
 
     def spec(self, name: str) -> NodeSpec:
         """The spec of the node named `name`, in the tree or its abort policy (KeyError if none)."""
