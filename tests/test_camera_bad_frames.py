@@ -9,13 +9,12 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 import zenoh
+from fake_capture import H, W, script_captures
 from zenoh_util import loopback_endpoint
 
-from drivers import camera_opencv
 from drivers.camera_opencv import (
     Backoff,
     BadFrameError,
@@ -32,49 +31,15 @@ from rvc_bt.transport.codec import Frame
 from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
 
-H, W = 6, 8
-
 
 def bgr(value: int) -> np.ndarray:
     return np.full((H, W, 3), value, np.uint8)
 
 
-class FakeCapture:
-    """cv2.VideoCapture's surface the driver uses: the scripted frames once, then end of file."""
-
-    def __init__(self, frames: list[Any], *, opens: bool = True) -> None:
-        self._frames = list(frames)
-        self._open = opens
-
-    def isOpened(self) -> bool:  # OpenCV's name
-        return self._open
-
-    def read(self) -> tuple[bool, Any]:
-        if not self._frames:
-            return False, None
-        return True, self._frames.pop(0)
-
-    def get(self, prop: int) -> float:
-        return {cv2.CAP_PROP_FPS: 30.0, cv2.CAP_PROP_FRAME_WIDTH: float(W),
-                cv2.CAP_PROP_FRAME_HEIGHT: float(H)}.get(prop, 0.0)
-
-    def set(self, _prop: int, _value: float) -> bool:
-        return True
-
-    def release(self) -> None:
-        self._open = False
-
-
 @pytest.fixture()
 def fake_device(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[list[Any]]]:
     """Each `cv2.VideoCapture(...)` opens the next scripted list; none left: a source that does not open."""
-    scripts: list[list[Any]] = []
-
-    def open_capture(_source: Any, _backend: int = 0) -> FakeCapture:
-        return FakeCapture(scripts.pop(0)) if scripts else FakeCapture([], opens=False)
-
-    monkeypatch.setattr(camera_opencv.cv2, "VideoCapture", open_capture)
-    yield scripts
+    yield script_captures(monkeypatch)
 
 
 @pytest.fixture()

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import shutil
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+from browser_env import BROWSER_DIR, browser_missing
 from zenoh_util import free_port, loopback_endpoint, stop_process, wait_for_line, wait_until
 
 from rvc_bt.console.app import Console
@@ -32,8 +32,6 @@ from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
-BROWSER_DIR = ROOT / "tests" / "browser"
-CHROMIUM = Path("/usr/bin/chromium")
 
 
 def _frame(seq: int, width: int = 64, height: int = 48) -> Frame:
@@ -250,17 +248,7 @@ def test_a_taken_port_is_a_usage_error() -> None:
 # ---------------------------------------------------------------------------------------------- the browser
 
 
-def _browser_missing() -> str:
-    if not CHROMIUM.exists():
-        return f"{CHROMIUM} is absent (apt-get install -y chromium)"
-    if shutil.which("node") is None:
-        return "node is absent (apt-get install -y nodejs npm)"
-    if not (BROWSER_DIR / "node_modules" / "playwright-core").is_dir():
-        return "playwright-core is absent (npm ci --prefix tests/browser)"
-    return ""
-
-
-browser = pytest.mark.skipif(bool(_browser_missing()), reason=_browser_missing() or "browser present")
+browser = pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "browser present")
 
 
 def _rvc(*args: str) -> list[str]:

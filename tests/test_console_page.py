@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import shutil
 import subprocess
 import threading
 from collections.abc import Iterator
@@ -18,27 +17,16 @@ from typing import Any
 
 import numpy as np
 import pytest
+from browser_env import BROWSER_DIR, browser_missing
 
 from rvc_bt.console.http_server import ConsoleServer
 from rvc_bt.console.state import ConsoleState
 from rvc_bt.transport.codec import Frame
 
 ROOT = Path(__file__).resolve().parents[1]
-BROWSER_DIR = ROOT / "tests" / "browser"
-CHROMIUM = Path("/usr/bin/chromium")
 
 
-def _browser_missing() -> str:
-    if not CHROMIUM.exists():
-        return f"{CHROMIUM} is absent (apt-get install -y chromium)"
-    if shutil.which("node") is None:
-        return "node is absent (apt-get install -y nodejs npm)"
-    if not (BROWSER_DIR / "node_modules" / "playwright-core").is_dir():
-        return "playwright-core is absent (npm ci --prefix tests/browser)"
-    return ""
-
-
-pytestmark = pytest.mark.skipif(bool(_browser_missing()), reason=_browser_missing() or "browser present")
+pytestmark = pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "browser present")
 
 
 def _frame(seq: int, width: int = 640, height: int = 480) -> Frame:
