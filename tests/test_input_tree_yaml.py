@@ -157,19 +157,18 @@ def test_validating_a_folder_says_it_is_a_folder(tmp_path: Path, capsys: pytest.
     assert capsys.readouterr().out == f"{tmp_path}:1:1: is a folder, not a tree file (expected a YAML file)\n"
 
 
-def test_a_syntax_error_in_an_included_file_names_where_it_was_included(tmp_path: Path) -> None:
-    (tmp_path / "sub.yaml").write_text("version: 1\nroot:\n  skill: Move\n   params: [\n")
+@pytest.mark.parametrize(("sub_text", "main_text", "expected"), [
+    ("version: 1\nroot:\n  skill: Move\n   params: [\n",
+     "version: 1\nroot:\n  sequence: m\n  memory: true\n  children:\n    - include: sub.yaml\n",
+     "{sub}:4:10: YAML syntax error: mapping values are not allowed here (included from {tree}:6:16 at "
+     "root.children[0])"),
+    ("root: {skill: Move}\n", "version: 1\nroot:\n  include: sub.yaml\n",
+     "{sub}:1:1: missing required key 'version' (expected version: 1) (included from {tree}:3:12 at root)"),
+], ids=["yaml-syntax", "top-level-key"])
+def test_an_error_in_an_included_file_names_where_it_was_included(tmp_path: Path, sub_text: str, main_text: str,
+                                                                   expected: str) -> None:
+    (tmp_path / "sub.yaml").write_text(sub_text)
     tree = tmp_path / "main.yaml"
-    tree.write_text("version: 1\nroot:\n  sequence: m\n  memory: true\n  children:\n    - include: sub.yaml\n")
+    tree.write_text(main_text)
     problems = [str(p) for p in check_tree(tree, registry=registry()).problems]
-    assert problems == [f"{tmp_path / 'sub.yaml'}:4:10: YAML syntax error: mapping values are not allowed here "
-                        f"(included from {tree}:6:16 at root.children[0])"]
-
-
-def test_a_top_level_error_in_an_included_file_names_where_it_was_included(tmp_path: Path) -> None:
-    (tmp_path / "sub.yaml").write_text("root: {skill: Move}\n")
-    tree = tmp_path / "main.yaml"
-    tree.write_text("version: 1\nroot:\n  include: sub.yaml\n")
-    problems = [str(p) for p in check_tree(tree, registry=registry()).problems]
-    assert problems == [f"{tmp_path / 'sub.yaml'}:1:1: missing required key 'version' (expected version: 1) "
-                        f"(included from {tree}:3:12 at root)"]
+    assert problems == [expected.format(sub=tmp_path / "sub.yaml", tree=tree)]
