@@ -84,7 +84,7 @@ class SnapshotStream:
                       nodes: list[dict[str, Any]] | None = None) -> bool:
         """Publish when the tree (or `root`, e.g. the abort policy) changed or the heartbeat is due."""
         top = root if root is not None else self.root
-        signature = tuple((n.id, n.status, n.feedback_message) for n in top.iterate())  # no str(uuid): cheap
+        signature = _signature(top)
         changed = signature != self._last_signature
         now = time.monotonic()
         if not (force or changed or now - self._last_sent_wall >= self.heartbeat_s):
@@ -98,11 +98,15 @@ class SnapshotStream:
         """The trial's last snapshot: the tree as it ended, with `ended` = {"status", "reason"}, so a
         viewer knows the trial is over (also when the device was lost and nothing else comes)."""
         top = root if root is not None else self.root
-        signature = tuple((n.id, n.status, n.feedback_message) for n in top.iterate())
-        self._send(self.snapshot(tick, stamp_s, entries, True, top, nodes, ended), signature, time.monotonic())
+        self._send(self.snapshot(tick, stamp_s, entries, True, top, nodes, ended), _signature(top), time.monotonic())
 
     def _send(self, snapshot: dict[str, Any], signature: tuple[tuple[Any, ...], ...], now: float) -> None:
         self._publish(snapshot)
         self._last_signature = signature
         self._last_sent_wall = now
         self.sent += 1
+
+
+def _signature(top: py_trees.behaviour.Behaviour) -> tuple[tuple[Any, ...], ...]:
+    """What a snapshot's change is judged by: every node's id, status and message (no str(uuid): cheap)."""
+    return tuple((n.id, n.status, n.feedback_message) for n in top.iterate())

@@ -178,9 +178,7 @@ class TrialRecorder:
     def log(self, level: int, message: str, name: str) -> None:
         """Record a log line as foxglove.Log (level 1 debug .. 5 fatal), stamped with the trial clock (its
         `timestamp` and its log time alike, so Foxglove's Log panel lines up with every other topic)."""
-        ns = self._clock_ns
-        self._put("/rvc/log", ns, {"timestamp": foxglove_time(ns / 1e9), "level": level, "message": message,
-                                   "name": name, "file": "", "line": 0})
+        self._put("/rvc/log", self._clock_ns, _log_message(self._clock_ns, level, message, name))
 
     # ------------------------------------------------------------------ Zenoh callbacks (Zenoh threads)
 
@@ -272,8 +270,7 @@ class TrialRecorder:
         self._write(*_event_message(kind, stamp_s, estop.source,
                                     {"engaged": estop.engaged, "sent_wall_stamp_s": estop.stamp_s}))
         text = f"{'e-stop engaged' if estop.engaged else 'e-stop released'} source={estop.source}"
-        self._write("/rvc/log", clock_ns, {"timestamp": foxglove_time(stamp_s), "level": 3 if estop.engaged else 2,
-                                           "message": text, "name": "estop", "file": "", "line": 0})
+        self._write("/rvc/log", clock_ns, _log_message(clock_ns, 3 if estop.engaged else 2, text, "estop"))
 
     def _write(self, topic: str, log_time_ns: int, data: dict[str, Any]) -> None:
         try:
@@ -288,8 +285,7 @@ class TrialRecorder:
     def _write_frame_payload(self, payload: bytes) -> None:
         _magic, _version, _type, header_len = _PREFIX.unpack_from(payload, 0)
         header = json.loads(payload[PREFIX_BYTES:PREFIX_BYTES + header_len])
-        if header.get("seq") in self._frame_seqs:  # a repeat: not worth decoding
-            self.repeated_frames += 1
+        if self._repeat(header.get("seq")):  # not worth decoding
             return
         if header.get("encoding") == "jpeg":  # already compressed on the wire: store the bytes as they are
             self._write_jpeg(header, payload[PREFIX_BYTES + header_len:])
@@ -301,8 +297,7 @@ class TrialRecorder:
             self._fault(f"frame: {frame}")
 
     def _write_frame(self, frame: Frame) -> None:
-        if frame.seq in self._frame_seqs:  # a repeat: not worth encoding
-            self.repeated_frames += 1
+        if self._repeat(frame.seq):  # not worth encoding
             return
         ok, buf = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:
@@ -311,13 +306,16 @@ class TrialRecorder:
                   "px_per_mm": frame.px_per_mm, "encoding": frame.encoding}
         self._write_jpeg(header, buf.tobytes())
 
-    def _write_jpeg(self, header: dict[str, Any], jpeg: bytes) -> None:
-        """Write a frame and its header, once per frame seq (an idle simulator republishes its frame)."""
-        seq = int(header["seq"])
+    def _repeat(self, seq: Any) -> bool:
+        """Whether frame `seq` was written already (an idle simulator republishes its frame); counted."""
         if seq in self._frame_seqs:
             self.repeated_frames += 1
-            return
-        self._frame_seqs.add(seq)
+            return True
+        return False
+
+    def _write_jpeg(self, header: dict[str, Any], jpeg: bytes) -> None:
+        """Write a frame and its header (callers have left out repeats: `_repeat`)."""
+        self._frame_seqs.add(int(header["seq"]))
         stamp = float(header["stamp_s"])
         ns = _ns(stamp)
         self._write("/rvc/camera/frame", ns, {"timestamp": foxglove_time(stamp), "frame_id": "microscope",
@@ -366,6 +364,12 @@ def _truth_messages(data: dict[str, Any]) -> list[tuple[str, int, dict[str, Any]
     for ev in data.get("events", []):
         out.append(_event_message(str(ev.get("type", "unknown")), float(ev.get("stamp_s", stamp)), "sim", ev))
     return out
+
+
+def _log_message(clock_ns: int, level: int, message: str, name: str) -> dict[str, Any]:
+    """A foxglove.Log line stamped with the trial clock (its `timestamp` as its log time)."""
+    return {"timestamp": foxglove_time(clock_ns / 1e9), "level": level, "message": message, "name": name,
+            "file": "", "line": 0}
 
 
 def _event_message(kind: str, stamp_s: float, source: str,
