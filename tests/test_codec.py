@@ -118,6 +118,13 @@ def test_json_message_round_trip(kind: str, data: dict) -> None:
     assert decode(encode(msg), JsonMessage) == msg
 
 
+def test_finite_values_whose_sum_overflows_are_accepted() -> None:
+    """Every term finite though their sum is not (the fast finite check falls back to the exact one)."""
+    state = RobotState(seq=1, stamp_s=0.0, q=(1.5e308, 1.5e308), dq=(-1.5e308, -1.5e308), mode="ok",
+                       last_command_seq=0, rejected_commands=0)
+    assert decode(encode(state), RobotState) == state
+
+
 def test_robot_description_round_trip(robot_description: RobotDescription) -> None:
     decoded = decode(encode(robot_description), RobotDescription)
     assert decoded == robot_description
@@ -240,6 +247,8 @@ MALFORMED: list[tuple[str, bytes, type, list[str]]] = [
      ["header", "JSON object", "list"]),
     ("missing-field", _without(_STATE_PAYLOAD, "q"), RobotState, ["'q'", "missing"]),
     ("nan-in-q", _with(_STATE_PAYLOAD, q=[float("nan"), 0.0]), RobotState, ["'q'", "finite", "nan"]),
+    ("opposite-infinities-in-dq", _with(_STATE_PAYLOAD, dq=[float("inf"), float("-inf")]), RobotState,
+     ["'dq'", "finite", "inf"]),
     ("inf-stamp", _with(_STATE_PAYLOAD, stamp_s=float("inf")), RobotState, ["'stamp_s'", "finite", "inf"]),
     ("string-for-number", _with(_STATE_PAYLOAD, seq="one"), RobotState, ["'seq'", "integer", "'one'"]),
     ("bool-for-int", _with(_STATE_PAYLOAD, seq=True), RobotState, ["'seq'", "integer", "True"]),

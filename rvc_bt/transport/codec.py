@@ -186,6 +186,12 @@ def _floats(src: Mapping[str, Any], name: str, length: int | None = None) -> tup
         value = value.tolist()
     if not isinstance(value, list | tuple):
         raise _FieldError(name, "a list of finite numbers", value)
+    # The common case (plain floats, every state and command): a finite sum means no term is NaN or ±inf
+    # (an overflowing sum of finite terms only sends them to the exact check below). ~10× faster.
+    if all(type(v) is float for v in value) and math.isfinite(sum(value)):
+        if length is not None and len(value) != length:
+            raise _FieldError(name, f"{length} numbers", value)
+        return tuple(value)
     out = tuple(_real(v) for v in value)
     if any(v is None for v in out):
         raise _FieldError(name, "a list of finite numbers", value)
