@@ -56,6 +56,8 @@ def sim_argv(args: argparse.Namespace) -> list[str]:
         argv += ["--motion", args.motion]
     if args.no_render:
         argv.append("--no-render")
+    if args.exit_with_parent:
+        argv.append("--exit-with-parent")
     if args.zenoh_config:
         argv += ["--zenoh-config", str(args.zenoh_config)]
     for ep in args.listen:
