@@ -118,7 +118,7 @@ def test_guard_halts_the_running_child_in_the_same_tick(tmp_path: Path, kind: st
     assert child.ended == [Status.INVALID]
     assert context.robot.stops == ["navigate: halted"]
     assert guard.failed_condition is tree.nodes["fresh"]
-    assert "'fresh'" in guard.feedback_message
+    assert guard.feedback_message == "condition 'fresh' is FAILURE: fresh=down"  # which, and why (both kinds)
 
 
 def test_guard_checks_conditions_before_the_first_tick_and_restarts_after_recovery(tmp_path: Path) -> None:

@@ -350,3 +350,50 @@ def test_an_undefined_substitution_is_the_only_problem_wherever_it_is(tmp_path: 
             "children": f"sequence: s\n  memory: true\n  children: {value}\n"}[where]
     problems = _problems(tmp_path, f"version: 1\nparams: {{x: 1}}\nroot:\n  {node}")
     assert len(problems) == 1 and "undefined substitution" in problems[0], problems
+
+
+QUOTED = ("version: 1\nroot:\n  sequence: main\n  memory: {memory}\n  children:\n    - skill: Move\n      name: m\n"
+          "      params:\n        speed_mm_s: {speed}\n")
+
+
+@pytest.mark.parametrize(("memory", "speed", "words"), [
+    ('"off"', "0.2", ["4:11: root.memory: expected true or false, got 'off' (text: write it without quotes)"]),
+    ("true", '"0.2"', ["9:21: root.children[0].params.speed_mm_s: expected a number, got '0.2' (text: write it "
+                       "without quotes)"]),
+    ("'no'", "'1'", ["root.memory: expected true or false, got 'no'", "speed_mm_s: expected a number, got '1'"]),
+], ids=["bool-field", "number-param", "both"])
+def test_quoted_text_is_not_read_as_a_boolean_or_a_number(tmp_path: Path, memory: str, speed: str,
+                                                          words: list[str]) -> None:
+    problems = _problems(tmp_path, QUOTED.format(memory=memory, speed=speed))
+    assert len(problems) == len(words), problems
+    for problem, word in zip(problems, words, strict=True):
+        assert word in problem, problem
+
+
+def test_unquoted_values_and_text_parameters_still_load(tmp_path: Path) -> None:
+    assert _problems(tmp_path, QUOTED.format(memory="false", speed="0.2")) == []
+
+
+PARALLEL = ("version: 1\nroot:\n  parallel: both\n  policy: success_on_selected\n  selected: [a]\n  children:\n"
+            "    - {skill: Move, name: a}\n    - {skill: Move, name: b}\n")
+
+
+@pytest.mark.parametrize(("override", "words"), [
+    ("both.selected=[nope]", "'nope' is not a child of 'both'"),
+    ("both.selected=[]", "policy success_on_selected needs 'selected'"),
+    ("both.policy=success_on_all", "'selected' is only used with policy success_on_selected"),
+], ids=["unknown-child", "empty", "policy-without-selected"])
+def test_a_parallel_problem_an_override_made_says_so(tmp_path: Path, override: str, words: str) -> None:
+    [problem] = _problems(tmp_path, PARALLEL, (override,))
+    assert words in problem and problem.endswith(f"(from --set {override})"), problem
+
+
+def test_one_file_included_twice_is_one_problem_naming_both_includes(tmp_path: Path) -> None:
+    (tmp_path / "part.yaml").write_text("version: 1\nroot:\n  sequence: part\n  memory: true\n  children:\n"
+                                        "    - {skill: Move, name: a}\n    - {skill: Move, name: b}\n")
+    text = ("version: 1\nroot:\n  sequence: twice\n  memory: true\n  children:\n"
+            "    - {include: part.yaml, name: first}\n    - {include: part.yaml, name: second}\n")
+    [problem] = _problems(tmp_path, text)
+    assert "root.children[1]<part.yaml>: the file included at root.children[0]<part.yaml> is included again" \
+        in problem
+    assert "2 node name(s) ('a', 'b')" in problem and "${...} parameter" in problem

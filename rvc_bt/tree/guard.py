@@ -85,7 +85,8 @@ class ConditionEternalGuard(py_trees.decorators.EternalGuard):
             condition.tick_once()
             if condition.status != Status.SUCCESS:
                 self.failed_condition = condition
-                self.feedback_message = f"condition {condition.name!r} is {condition.status.value}"
+                detail = f": {condition.feedback_message}" if condition.feedback_message else ""
+                self.feedback_message = f"condition {condition.name!r} is {condition.status.value}{detail}"
                 return False
         self.failed_condition = None
         return True

@@ -35,6 +35,7 @@ def duplicate_names(subtrees: Sequence[NodeSpec]) -> list[Problem]:
     """A problem for each node whose name an earlier node of `subtrees` (walked in order) already has."""
     problems: list[Problem] = []
     seen: dict[str, NodeSpec] = {}
+    repeated: dict[tuple[str, str], list[str]] = {}  # (first include, second include) -> the names both hold
     for subtree in subtrees:
         for spec in subtree.walk():
             if isinstance(spec.name, Unresolved):
@@ -42,12 +43,30 @@ def duplicate_names(subtrees: Sequence[NodeSpec]) -> list[Problem]:
             first = seen.setdefault(spec.name, spec)
             if first is spec:
                 continue
+            if first.loc == spec.loc:  # one file included twice: every node of it clashes; say so once
+                names = repeated.setdefault((_include_of(first.path), _include_of(spec.path)), [])
+                names.append(spec.name)
+                if len(names) == 1:
+                    problems.append(Problem(spec.loc, _include_of(spec.path), ""))
+                continue
             hint = " (give one a 'name:')" if spec.kind in ("skill", "condition") else ""
             across = (" across the tree and its abort policy (one name space)"
                       if _tree_of(first.path) != _tree_of(spec.path) else "")
             problems.append(Problem(spec.loc, spec.path, f"duplicate node name {spec.name!r} (first at "
                                                          f"{first.loc}); node names must be unique{across}{hint}"))
+    for (first_at, again_at), names in repeated.items():
+        shown = ", ".join(repr(n) for n in names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+        message = (f"the file included at {first_at} is included again here: its {len(names)} node name(s) "
+                   f"({shown}) would repeat; include it once, or give its names a ${{...}} parameter "
+                   f"(e.g. `name: \"${{side}}_lower\"`) and pass each include its own value")
+        problems = [Problem(p.loc, p.path, message) if p.path == again_at and not p.message else p for p in problems]
     return problems
+
+
+def _include_of(path: str) -> str:
+    """The node path up to the include that brought a node in (`root.children[1]<x.yaml>`), else the path."""
+    end = path.find(">")
+    return path[:end + 1] if end >= 0 else path
 
 
 def _tree_of(path: str) -> str:

@@ -3,6 +3,8 @@
 Entry-point groups are `rvc_bt.skills` and `rvc_bt.conditions` (a third-party package adds a node by
 declaring one, without touching this repository). A plug-in that fails to import does not break the
 others: the failure is kept in `broken` and reported when a tree uses that name and by `rvc-bt plugins`.
+A name that two entry points declare (a package reusing `Hold` or `Retract`) loads neither: `broken` says
+which, so the choice never depends on the install order.
 """
 
 from __future__ import annotations
@@ -55,7 +57,12 @@ class Registry:
         """Load every entry point of the `rvc_bt.skills` and `rvc_bt.conditions` groups (never raises)."""
         registry = cls()
         for kind, group in KINDS.items():
+            offered: dict[str, list[str]] = {}  # name -> every distinct "target (dist version)" declaring it
             for ep in metadata.entry_points(group=group):
+                dist = getattr(ep, "dist", None)
+                origin = f"{ep.value} ({dist.name} {dist.version})" if dist else ep.value
+                if origin not in offered.setdefault(ep.name, []):
+                    offered[ep.name].append(origin)
                 try:
                     loaded = ep.load()
                     registry.register(kind, ep.name, loaded)
@@ -63,9 +70,20 @@ class Registry:
                     registry.broken[(kind, ep.name)] = BrokenPlugin(kind, ep.name, ep.value,
                                                                     f"{type(exc).__name__}: {exc}")
                     continue
-                dist = getattr(ep, "dist", None)
-                registry._origin[(kind, ep.name)] = f"{ep.value} ({dist.name} {dist.version})" if dist else ep.value
+                registry._origin[(kind, ep.name)] = origin
+            for name, origins in offered.items():
+                if len({o.split(" (")[0] for o in origins}) > 1:
+                    registry._refuse_ambiguous(kind, name, origins)
         return registry
+
+    def _refuse_ambiguous(self, kind: str, name: str, origins: list[str]) -> None:
+        """Two packages declare one name: which one a tree gets would depend on the install order (a package
+        could replace `Retract` in the abort policy unseen), so the name loads neither and says why."""
+        self._classes[kind].pop(name, None)
+        self._origin.pop((kind, name), None)
+        self.broken[(kind, name)] = BrokenPlugin(
+            kind, name, " and ".join(origins),
+            f"declared by {len(origins)} entry points ({'; '.join(origins)}): uninstall or rename all but one")
 
     def register(self, kind: str, name: str, cls: type[Plugin]) -> None:
         """Register `cls` as the `kind` ("skill"/"condition") named `name`; UsageError on a wrong class."""

@@ -3,12 +3,14 @@
 pydantic (lax) reads `true` as 1.0 for a float and 1 as True for a bool, so `duration_s: true` or
 `memory: 1` would load silently. `bool_number_problems` finds such values before pydantic sees them, by
 reading the model's annotations (`float`, `int | None`, `tuple[float, float]`, `bool`, ...); everything
-else (strings, ranges, literals) stays pydantic's job. Text that pydantic parses into numbers (`"20"`,
-`nan` from `--set`) is left to it as before.
+else (ranges, literals) stays pydantic's job. Text where only a number or a boolean fits (`"0.2"`, `"off"`) is
+refused here too: lax pydantic would read it as 0.2 or false, where the file said text (`nan` from `--set`
+is left to pydantic's range check, which names it).
 """
 
 from __future__ import annotations
 
+import math
 import types
 import typing
 from typing import Any, Literal
@@ -21,19 +23,22 @@ from rvc_bt.tree.source import Loc, Problem, YList, YMap
 _NUMBER = frozenset({int, float})
 
 
-def _takes(annotation: Any) -> tuple[bool, bool]:
-    """(whether `annotation` takes a number, whether it takes a boolean) for scalar annotations."""
+def _takes(annotation: Any) -> tuple[bool, bool, bool]:
+    """(whether `annotation` takes a number, a boolean, text) for scalar annotations; anything that is not
+    a number, a boolean or None (str, a path, a list, a model, ...) counts as taking text."""
     origin = typing.get_origin(annotation)
     if origin in (typing.Union, types.UnionType):
         takes = [_takes(arg) for arg in typing.get_args(annotation)]
-        return any(t[0] for t in takes), any(t[1] for t in takes)
+        return any(t[0] for t in takes), any(t[1] for t in takes), any(t[2] for t in takes)
     if origin is Literal:
         args = typing.get_args(annotation)
         return (any(isinstance(a, int | float) and not isinstance(a, bool) for a in args),
-                any(isinstance(a, bool) for a in args))
+                any(isinstance(a, bool) for a in args), any(isinstance(a, str) for a in args))
     if annotation is bool:
-        return False, True
-    return annotation in _NUMBER, False
+        return False, True, False
+    if annotation is type(None):
+        return False, False, False
+    return annotation in _NUMBER, False, annotation not in _NUMBER
 
 
 def _item_annotation(annotation: Any, index: int) -> Any:
@@ -55,11 +60,30 @@ def _item_annotation(annotation: Any, index: int) -> Any:
     return None
 
 
+_LAX_BOOLS = frozenset({"0", "1", "off", "on", "f", "t", "false", "true", "n", "no", "y", "yes"})  # pydantic's
+
+
+def _reads_as_number(text: str) -> bool:
+    """Whether lax pydantic would read `text` as a finite number (`nan` from `--set` is left to its range
+    check, which names it: "'nan' is not a number ...")."""
+    try:
+        return math.isfinite(float(text))
+    except ValueError:
+        return False
+
+
 def _wrong(annotation: Any, value: Any) -> str | None:
     """Why `value` does not fit `annotation` as bool/number (None when it fits or is not our concern)."""
     if isinstance(value, YMap | dict):
         return None
-    takes_number, takes_bool = _takes(annotation)
+    takes_number, takes_bool, takes_text = _takes(annotation)
+    if isinstance(value, str) and not takes_text and ((_reads_as_number(value) and takes_number)
+                                                      or (value.strip().lower() in _LAX_BOOLS and takes_bool)):
+        # YAML keeps quotes: "off" or "0.2" is text, which pydantic's lax mode would read as false or 0.2.
+        # (Text it would refuse anyway, `many` or `${hold}`, keeps pydantic's own message.)
+        wanted = "a number" if takes_number and not takes_bool else "true or false" if takes_bool and not \
+            takes_number else "a number or true/false"
+        return f"expected {wanted}, got {value!r} (text: write it without quotes)"
     if isinstance(value, bool):
         if takes_number and not takes_bool:
             return f"expected a number, got {'true' if value else 'false'} (a boolean)"

@@ -303,10 +303,16 @@ class Validator:
         fields = spec.fields
         if not isinstance(fields, ParallelFields):
             return
+
+        def set_note(*keys: str) -> str:  # `(from --set ...)` for the fields an override wrote
+            notes = [raw.notes[k] for k in keys if k in raw.notes]
+            return "".join(f" (from --set {n})" for n in notes)
+
         if fields.policy == "success_on_selected":
             if not fields.selected:
                 self.add(raw.key_loc("policy"), f"{path}.selected",
-                         "policy success_on_selected needs 'selected': the names of the children that must succeed")
+                         "policy success_on_selected needs 'selected': the names of the children that must succeed"
+                         + set_note("policy", "selected"))
                 return
             names = [child.name for child in spec.children]
             selected = raw["selected"]
@@ -317,10 +323,11 @@ class Validator:
                     loc = selected.item_loc(i) if isinstance(selected, YList) else raw.value_loc("selected")
                     self.add(loc, f"{path}.selected[{i}]",
                              f"{name!r} is not a child of {spec.name!r}{did_you_mean(name, names)} "
-                             f"(children: {', '.join(names)})")
+                             f"(children: {', '.join(names)})" + set_note("selected"))
         elif fields.selected is not None:
             self.add(raw.key_loc("selected"), f"{path}.selected",
-                     f"'selected' is only used with policy success_on_selected, not {fields.policy}")
+                     f"'selected' is only used with policy success_on_selected, not {fields.policy}"
+                     + set_note("policy", "selected"))
 
     def _check_name(self, name: str, loc: Loc, path: str, hint: str = "") -> None:
         if isinstance(name, Unresolved):
