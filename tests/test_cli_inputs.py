@@ -113,10 +113,13 @@ def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, 
     (["watch", "--timeout", "-1"], "--timeout -1"),
     (["dataset", "puncture", "--out", "{folder}/x.pt"], "is not a folder"),
     (["dataset", "puncture", "--out", "{folder}/d", "--seed", "-1"], "--seed -1"),
+    (["run", "{folder}"], "is a folder, not a tree file"),
+    (["run", "{folder}/none.yaml"], "none.yaml: no such tree file"),
 ], ids=["eval-gamma-nan", "eval-gamma-above-1", "calibrate-contact-within-nan", "calibrate-contact-runs",
         "calibrate-contact-seed", "calibrate-contact-json-folder", "calibrate-contact-save-folder",
         "train-minutes-nan", "train-threads", "train-aux-nan", "train-out-unwritable", "train-json-folder",
-        "watch-timeout-nan", "watch-timeout-negative", "dataset-out-file", "dataset-seed"])
+        "watch-timeout-nan", "watch-timeout-negative", "dataset-out-file", "dataset-seed", "run-folder",
+        "run-missing-tree"])
 def test_other_commands_refuse_bad_values_before_working(
         argv: list[str], words: str, nothing_starts: list[str], tmp_path: Path,
         capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:

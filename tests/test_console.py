@@ -325,7 +325,9 @@ def test_a_click_in_the_browser_sets_the_goal_the_tree_navigates_to(tmp_path: Pa
     assert result["navigate"]["status"] == "SUCCESS", result["navigate"]
     assert result["trajectoryPoints"] >= 2
     summary = json.loads((tmp_path / "run.json").read_text())
-    assert summary["goal_px"] == [sent["u_px"], sent["v_px"]], summary  # the tree took the clicked pixel
+    # the tree took the clicked pixel, moved onto its vein's centreline when the click was beside it
+    assert (summary["goal_given_px"] or summary["goal_px"]) == [sent["u_px"], sent["v_px"]], summary
+    assert np.hypot(summary["goal_px"][0] - sent["u_px"], summary["goal_px"][1] - sent["v_px"]) <= 12.0, summary
     assert summary["outcome"] == "success", summary
     assert summary["xy_error_um"] is not None and summary["xy_error_um"] <= 15.0, summary  # simulator's truth
     for name in ("1-waiting", "2-navigating", "3-arrived"):

@@ -105,3 +105,32 @@ def test_rise_check_can_be_disabled() -> None:
     det = NccContactDetector(NccSettings(gamma=0.05, min_rise=0.0))
     det.start(_frame(), (320.0, 240.0))
     assert any(det.update(_frame(blur=float(b))).contact for b in np.linspace(0.0, 2.5, 40))
+
+
+def _bending_slowly(det: NccContactDetector, frames_per_px: int) -> list[bool]:
+    """Arm, drift past γ by defocus, then let the tip move on by 1 px every `frames_per_px` frames (a needle
+    bending at contact, seen at a lowering speed that spreads it over that many frames)."""
+    det.start(_frame(), (320.0, 240.0), speed_um_per_frame=det.settings.rise_reference_um_per_frame / frames_per_px)
+    for blur in np.linspace(0.0, 2.5, 40):
+        assert not det.update(_frame(blur=float(blur))).contact
+    return [det.update(_frame(shift_px=k / frames_per_px, blur=2.5)).contact for k in range(1, 14 * frames_per_px)]
+
+
+def test_a_slower_lowering_looks_for_the_rise_over_the_same_travel() -> None:
+    """At a third of the reference speed the bending's rise is spread over three times the frames: the rise
+    window follows (12 frames, not 4), so the contact is still seen; without the speed it is missed."""
+    settings = NccSettings(gamma=0.05, rise_frames=4, min_rise=0.06)
+    assert any(_bending_slowly(NccContactDetector(settings), frames_per_px=3))
+    plain = NccContactDetector(settings)
+    plain.start(_frame(), (320.0, 240.0))  # no speed given: the 4-frame window of the reference speed
+    for blur in np.linspace(0.0, 2.5, 40):
+        plain.update(_frame(blur=float(blur)))
+    assert not any(plain.update(_frame(shift_px=k / 3, blur=2.5)).contact for k in range(1, 42))
+
+
+def test_a_faster_lowering_keeps_the_configured_window() -> None:
+    det = NccContactDetector(NccSettings(rise_frames=4))
+    det.start(_frame(), (320.0, 240.0), speed_um_per_frame=50.0)
+    assert det._rise_frames == 4
+    det.start(_frame(), (320.0, 240.0), speed_um_per_frame=det.settings.rise_reference_um_per_frame / 2.5)
+    assert det._rise_frames == 10

@@ -9,6 +9,8 @@ import time
 from types import SimpleNamespace
 from typing import Any
 
+import cv2
+import numpy as np
 import py_trees
 from executive_fakes import N_JOINTS, Commands, Link, Step
 
@@ -16,6 +18,7 @@ from rvc_bt.executive.robot_link import RobotLink
 from rvc_bt.executive.runner import Executive
 from rvc_bt.executive.snapshot import SnapshotStream
 from rvc_bt.skills.wait_for_goal import WaitForGoal, WaitForGoalParams
+from rvc_bt.transport.codec import Goal
 
 Status = py_trees.common.Status
 
@@ -60,9 +63,42 @@ def test_without_a_wait_the_budget_counts_from_the_first_tick() -> None:
 
 def _wait_skill(timeout_s: float) -> WaitForGoal:
     skill = WaitForGoal("wait", WaitForGoalParams(timeout_s=timeout_s))
-    skill.context = SimpleNamespace(goal_px=None, console_goal=lambda: None, now_s=0.0,
-                                    camera=SimpleNamespace(width=640, height=480))
+    skill.context = SimpleNamespace(goal_px=None, goal_picked=False, console_goal=lambda: None, now_s=0.0,
+                                    camera=SimpleNamespace(width=640, height=480), require_vein=True,
+                                    perception=SimpleNamespace(frame=None), shared={})
     return skill
+
+
+def _one_vein_frame() -> Any:
+    """A retina-coloured frame with one dark vessel along v ≈ 245 (what `on_a_vein` looks for)."""
+    image = np.zeros((480, 640, 3), np.uint8)
+    image[:] = (60, 90, 200)
+    image = np.clip(image + np.random.default_rng(0).normal(0, 4, image.shape), 0, 255).astype(np.uint8)
+    cv2.line(image, (0, 240), (639, 250), (40, 40, 110), 9)
+    return SimpleNamespace(image=image)
+
+
+def test_a_console_click_off_the_veins_is_refused_and_the_skill_keeps_waiting() -> None:
+    skill = _wait_skill(timeout_s=60.0)
+    skill.context.perception.frame = _one_vein_frame()
+    click = [Goal(u_px=320.0, v_px=100.0, source="console", stamp_s=1.0)]
+    skill.context.console_goal = lambda: click[0]
+    skill.initialise()
+    assert skill.update() == Status.RUNNING and skill.waiting_for_operator
+    assert skill.feedback_message.startswith("click (320.0, 100.0) px is not on a vein")
+    click[0] = Goal(u_px=320.0, v_px=245.0, source="console", stamp_s=2.0)  # the next click is on the vein
+    assert skill.update() == Status.SUCCESS
+    assert skill.context.shared["goal_px"] == [320.0, 245.0]
+
+
+def test_allow_off_vein_accepts_a_click_anywhere_on_the_image() -> None:
+    skill = _wait_skill(timeout_s=60.0)
+    skill.context.perception.frame = _one_vein_frame()
+    skill.context.require_vein = False
+    skill.context.console_goal = lambda: Goal(u_px=320.0, v_px=100.0, source="console", stamp_s=1.0)
+    skill.initialise()
+    assert skill.update() == Status.SUCCESS
+    assert skill.context.shared["goal_px"] == [320.0, 100.0]
 
 
 def test_wait_for_goal_times_out_on_the_wall_clock_not_the_device_clock() -> None:
@@ -85,3 +121,24 @@ def test_wait_for_goal_is_not_waiting_once_it_has_a_goal() -> None:
     assert skill.update() == Status.SUCCESS
     assert not skill.waiting_for_operator
     assert skill.context.shared["goal_px"] == [320.0, 240.0]
+
+
+def test_a_goal_beside_the_vein_is_moved_onto_it_and_the_given_one_kept() -> None:
+    skill = _wait_skill(timeout_s=60.0)
+    skill.context.perception.frame = _one_vein_frame()
+    skill.context.goal_px = (320.0, 240.0)  # --goal, 5 px above the vessel's centre line
+    skill.initialise()
+    assert skill.update() == Status.SUCCESS
+    u, v = skill.context.shared["goal_px"]
+    assert abs(u - 320.0) <= 2.0 and 244.0 <= v <= 246.0
+    assert skill.context.shared["goal_given_px"] == [320.0, 240.0]
+    assert "the vein's centreline" in skill.feedback_message
+
+
+def test_the_pickers_goal_is_kept_as_it_is() -> None:
+    skill = _wait_skill(timeout_s=60.0)
+    skill.context.perception.frame = _one_vein_frame()
+    skill.context.goal_px, skill.context.goal_picked = (320.0, 240.0), True
+    skill.initialise()
+    assert skill.update() == Status.SUCCESS
+    assert skill.context.shared["goal_px"] == [320.0, 240.0] and "goal_given_px" not in skill.context.shared

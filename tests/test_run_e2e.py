@@ -154,7 +154,11 @@ def test_grazing_contact_does_not_crash_the_simulator(tmp_path: Path) -> None:
     assert proc.returncode in (0, 1)
 
 
-def test_a_goal_off_every_vein_is_refused_before_anything_moves() -> None:
+@pytest.mark.parametrize(("flag", "words"), [
+    ("--goal", ["--goal ", "not on a vein in the first frame", "click on a vein"]),
+    ("--set", ["node 'goal': goal_px ", "not on a vein in the first frame", "set goal_px on a vein"]),
+], ids=["command-line", "tree-parameter"])
+def test_a_goal_off_every_vein_is_refused_before_anything_moves(flag: str, words: list[str]) -> None:
     import cv2
     import numpy as np
 
@@ -168,11 +172,12 @@ def test_a_goal_off_every_vein_is_refused_before_anything_moves() -> None:
     far = cv2.distanceTransform(255 - vessel_mask(image), cv2.DIST_L2, 5)[100:380, 380:600]
     v, u = np.unravel_index(int(np.argmax(far)), far.shape)
     assert far[v, u] > 15  # a point well away from every vein of this eye
-    proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "1", "--no-record",
-                               "--goal", f"{u + 380},{v + 100}"), capture_output=True, text=True, timeout=120,
-                          cwd=ROOT)
+    goal = ["--goal", f"{u + 380},{v + 100}"] if flag == "--goal" else ["--set", f"goal.goal_px=[{u + 380},{v + 100}]"]
+    proc = subprocess.run(_rvc("run", str(ROOT / "trees/navigate_only.yaml"), "--seed", "1", "--no-record", *goal),
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert "not on a vein" in proc.stderr
+    assert all(word in proc.stderr for word in words), proc.stderr
+    assert "goal_chosen" not in proc.stderr  # nothing picked another goal meanwhile
 
 
 def test_a_trial_waiting_for_a_goal_says_how_to_give_one() -> None:

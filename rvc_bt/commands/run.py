@@ -111,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
     interrupt.install()  # SIGTERM ends a trial like Ctrl-C: the skill is halted, zero velocity goes out
     from rvc_bt.tree.load import load_tree
 
+    if args.tree.is_dir():
+        raise UsageError(f"{args.tree}: is a folder, not a tree file (expected a YAML file)")
     if not args.tree.is_file():
         raise UsageError(f"{args.tree}: no such tree file")
     _check_flags(args)
@@ -180,7 +182,8 @@ def _keep_serving(console: Any) -> None:
 
 def _print(summary: dict[str, Any]) -> None:
     print(f"{summary['outcome'].upper()}: {summary['reason']}")
-    print(f"  goal {_goal(summary['goal_px'])}  XY error {_fmt(summary['xy_error_um'], 'µm')}  "
+    given = f" (given {_goal(summary['goal_given_px'])})" if summary.get("goal_given_px") else ""
+    print(f"  goal {_goal(summary['goal_px'])}{given}  XY error {_fmt(summary['xy_error_um'], 'µm')}  "
           f"contact overshoot {_fmt(summary['contact_overshoot_um'], 'µm')}  "
           f"puncture overshoot {_fmt(summary['puncture_overshoot_um'], 'µm')}")
     print(f"  duration {summary['duration_s']:.1f} s simulated ({summary['wall_s']:.1f} s wall)  "

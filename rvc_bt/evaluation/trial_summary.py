@@ -23,6 +23,7 @@ def trial_summary(seed: int, tree_path: Path | str, tree: Any, result: Any,
         "status": result.outcome.status,
         "reason": result.outcome.reason + truth_verdict(result.outcome.success, procedure_ok, m),
         "goal_px": result.shared.get("goal_px"),
+        "goal_given_px": result.shared.get("goal_given_px"),  # the click, when it was moved onto its vein
         "xy_error_um": m.get("xy_error_um"),
         "contact_overshoot_um": m.get("contact_overshoot_um"),
         "puncture_overshoot_um": m.get("puncture_overshoot_um"),

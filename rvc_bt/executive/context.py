@@ -50,7 +50,9 @@ class Context:
     contact_detector: NccContactDetector
     puncture_detector: Any = None  # rvc_bt.puncture.detector.PunctureDetector, loaded when the tree needs it
     goal_px: tuple[float, float] | None = None  # from --goal or the tree; the console's arrive on `goals`
+    goal_picked: bool = False  # goal_px is the vein picker's (a centreline point already), not a person's
     latest_goal: Any = None  # callable returning the newest console Goal or None
+    require_vein: bool = True  # a console click off the veins is refused (--allow-off-vein: accepted)
     perception: PerceptionState = field(default_factory=PerceptionState)
     _kinematics: tuple[Any, Kinematics] | None = field(default=None, repr=False)  # (state, its kinematics)
     shared: dict[str, Any] = field(default_factory=dict)

@@ -132,3 +132,34 @@ def on_a_vein(image_bgr: NDArray[np.uint8], goal_px: tuple[float, float], tolera
     r = int(np.ceil(tolerance_px))
     window = mask[max(v - r, 0):min(v + r + 1, height), max(u - r, 0):min(u + r + 1, width)]
     return bool(window.size and window.max() > 0)
+
+
+SNAP_REACH_PX = 12.0  # a goal on a vein moves to the nearest centreline point this close (~90 µm at 136 px/mm)
+
+
+def snap_to_vein(image_bgr: NDArray[np.uint8], goal_px: tuple[float, float], tolerance_px: float = 4.0,
+                 reach_px: float = SNAP_REACH_PX) -> tuple[float, float] | None:
+    """The vein centreline pixel nearest a goal that is on a vein (`on_a_vein`), or the goal itself when no
+    centreline point lies within `reach_px`; None when the goal is on no vein.
+
+    A click beside a vein's dark edge passes the on-a-vein check but would put the tip on the retina next to
+    it (no contact to detect, tissue damage): the centre is what the surgeon meant, and where the lumen is
+    deepest.
+    """
+    mask = vessel_mask(image_bgr)
+    height, width = mask.shape
+    u, v = int(round(goal_px[0])), int(round(goal_px[1]))
+    r = int(np.ceil(tolerance_px))
+    window = mask[max(v - r, 0):min(v + r + 1, height), max(u - r, 0):min(u + r + 1, width)]
+    if not (window.size and window.max() > 0):
+        return None
+    distance = cv2.distanceTransform(mask, cv2.DIST_L2, 5)  # the whole frame's, as `pick_goal` sees it
+    ridge = (distance >= cv2.dilate(distance, np.ones((3, 3), np.uint8)) - 1e-3) & (distance >= 1.5)
+    vs, us = np.nonzero(ridge)
+    if us.size == 0:
+        return goal_px
+    gaps = np.hypot(us - goal_px[0], vs - goal_px[1])
+    best = int(np.argmin(gaps))
+    if gaps[best] > reach_px:
+        return goal_px
+    return float(us[best]), float(vs[best])

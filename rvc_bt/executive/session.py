@@ -38,6 +38,36 @@ from rvc_bt.tree.load import NO_ABORT_NOTE, LoadedTree
 _log = get_logger("trial")
 
 
+def _tree_goals(tree: LoadedTree) -> list[tuple[str, tuple[float, float]]]:
+    """(node name, goal_px) of every WaitForGoal in the tree that sets its goal in its parameters."""
+    from rvc_bt.skills.wait_for_goal import WaitForGoal
+
+    out = []
+    for node in tree.root.iterate():
+        if isinstance(node, WaitForGoal) and node.params.goal_px is not None:
+            out.append((node.name, (float(node.params.goal_px[0]), float(node.params.goal_px[1]))))
+    return out
+
+
+def _holds_past_budget(tree: LoadedTree, max_duration_s: float) -> list[tuple[str, float]]:
+    """(node name, duration) of every Hold in the main tree that alone lasts longer than the time budget."""
+    from rvc_bt.skills.hold import Hold
+
+    return [(node.name, float(node.params.duration_s)) for node in tree.root.iterate()
+            if isinstance(node, Hold) and node.params.duration_s >= max_duration_s]
+
+
+def _check_goal(image: Any, width: int, height: int, goal: tuple[float, float], require_vein: bool,
+                what: str, fix: str) -> None:
+    """UsageError (before anything moves) for a goal off the image or, unless allowed, off the veins."""
+    u, v = goal
+    if not (0 <= u < width and 0 <= v < height):
+        raise UsageError(f"{what}: off the {width}x{height} image")
+    if require_vein and not on_a_vein(image, goal):
+        raise UsageError(f"{what}: not on a vein in the first frame (no vessel within 4 px); {fix}, or pass "
+                         "--allow-off-vein for a deliberate target")
+
+
 @dataclass
 class TrialOptions:
     """What `rvc-bt run` was asked to do."""
@@ -46,7 +76,7 @@ class TrialOptions:
     seed: int = 0
     goal_px: tuple[float, float] | None = None
     goal_from_console: bool = False  # wait for a click in the console instead of choosing a goal
-    require_vein: bool = True  # refuse a --goal that is not on a vein in the first frame
+    require_vein: bool = True  # refuse a goal (--goal, the tree's, a click) that is not on a vein
     realtime: bool = False
     transport: TransportConfig | None = None  # None: start the embedded simulator
     listen: tuple[str, ...] = ()  # embedded mode: where viewers (watch, console) can connect
@@ -97,6 +127,10 @@ def run_trial(options: TrialOptions) -> TrialResult:
     trial_id = bind_trial()
     if options.tree.abort is None:
         _log.warning("no_abort_policy", tree=options.tree.name, note=NO_ABORT_NOTE)
+    for name, hold_s in _holds_past_budget(options.tree, options.max_duration_s):
+        _log.warning("hold_exceeds_budget", node=name, duration_s=hold_s, max_duration_s=options.max_duration_s,
+                     note=f"node {name!r} holds {hold_s:g} s, longer than the trial's time budget of "
+                          f"{options.max_duration_s:g} s: the budget ends the trial during it (raise --max-duration)")
     sim_proc: subprocess.Popen[str] | None = None
     transport = options.transport
     embedded = transport is None
@@ -142,7 +176,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
         context = Context(robot=robot, model=model, mpc=mpc, camera=camera, calibration=calibration,
                           tracker=TipTracker(), contact_detector=NccContactDetector(),
                           puncture_detector=puncture_detector, goal_px=options.goal_px,
-                          latest_goal=link.goals.latest)
+                          latest_goal=link.goals.latest, require_vein=options.require_vein)
         for top in (options.tree.root, options.tree.abort):
             for node in top.iterate() if top is not None else ():
                 node.setup(context=context)
@@ -155,13 +189,20 @@ def run_trial(options: TrialOptions) -> TrialResult:
             raise DeviceError(f"camera: no frame on {link.keys.frame!r} within 20 s of robot state seq "
                               f"{first.seq} (is the camera publishing?)")
         pipeline(frame, first)
+        tree_goals = _tree_goals(options.tree)
+        if context.goal_px is not None and tree_goals:
+            raise UsageError(f"--goal: node {tree_goals[0][0]!r} of the tree sets goal_px, which would win; drop "
+                             f"one (or `--set {tree_goals[0][0]}.goal_px=[U,V]`)")
+        for name, goal in tree_goals:
+            _check_goal(frame.image, camera.width, camera.height, goal, options.require_vein,
+                        f"node {name!r}: goal_px {goal[0]:g},{goal[1]:g}", "set goal_px on a vein")
         if context.goal_px is not None:
             u, v = context.goal_px
-            if not (0 <= u < camera.width and 0 <= v < camera.height):
-                raise UsageError(f"--goal {u:g},{v:g}: off the {camera.width}x{camera.height} image")
-            if options.require_vein and not on_a_vein(frame.image, context.goal_px):
-                raise UsageError(f"--goal {u:g},{v:g}: not on a vein in the first frame (no vessel within 4 px); "
-                                 "click on a vein, or pass --allow-off-vein for a deliberate target")
+            _check_goal(frame.image, camera.width, camera.height, context.goal_px, options.require_vein,
+                        f"--goal {u:g},{v:g}", "click on a vein")
+        elif tree_goals:
+            _log.info("goal_chosen", goal_px=[round(c, 1) for c in tree_goals[0][1]], source="tree",
+                      node=tree_goals[0][0])
         elif embedded and not options.goal_from_console:
             tip = context.perception.tip
             if tip is not None and tip.uv_px is not None:
@@ -173,6 +214,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
             trocar_uv = calibration.project(model.trocar_m[:2])
             context.goal_px = pick_goal(frame.image, tip_uv,
                                         approach_from_uv_px=(float(trocar_uv[0]), float(trocar_uv[1])))
+            context.goal_picked = True
             _log.info("goal_chosen", goal_px=[round(c, 1) for c in context.goal_px], source="vein picker")
         if context.goal_px is None:  # a connected device, or --goal console: say what the tree waits for
             _log.warning("waiting_for_goal", hint="click a vein in a console attached to this trial (`rvc-bt run "

@@ -35,6 +35,10 @@ class NccSettings:
     # descent; the needle's bending at contact raises it within a few frames. 0 disables it.
     rise_frames: int = 4
     min_rise: float = 0.06
+    # The rise window is a travel: rise_frames frames at this tip speed (where γ and the rise were chosen). A
+    # slower lowering (`start(..., speed_um_per_frame=)`) bends the needle as far over more frames, so its
+    # window grows to the same travel (never shrinks below rise_frames).
+    rise_reference_um_per_frame: float = 100.0 / 30.0  # 0.1 mm/s at 30 Hz
 
     def __post_init__(self) -> None:
         if not (0.0 < self.gamma < 1.0):
@@ -70,6 +74,7 @@ class NccContactDetector:
         self._score0 = math.nan
         self._streak = 0
         self._drops: list[float] = []
+        self._rise_frames = self.settings.rise_frames  # the rise window of this lowering (`start`)
         self.last: NccReading | None = None
 
     @property
@@ -87,10 +92,17 @@ class NccContactDetector:
         self._drops = []
 
     def start(self, image_bgr: NDArray[np.uint8], tip_uv_px: tuple[float, float],
-              axis_uv: tuple[float, float] = (1.0, 0.0)) -> NccReading:
-        """Capture the template around the tip (shifted back along `axis_uv`) and NCC_t0 on the same frame."""
+              axis_uv: tuple[float, float] = (1.0, 0.0), speed_um_per_frame: float | None = None) -> NccReading:
+        """Capture the template around the tip (shifted back along `axis_uv`) and NCC_t0 on the same frame.
+
+        `speed_um_per_frame`: how far the tip moves between frames; below the reference speed the rise check
+        looks back over as many more frames (the same travel)."""
         self.reset()
         s = self.settings
+        self._rise_frames = s.rise_frames
+        if speed_um_per_frame is not None and math.isfinite(speed_um_per_frame) and speed_um_per_frame > 0:
+            scaled = math.ceil(s.rise_frames * s.rise_reference_um_per_frame / speed_um_per_frame - 1e-9)
+            self._rise_frames = max(s.rise_frames, min(scaled, 20 * s.rise_frames))
         gray = _gray(image_bgr)
         h, w = gray.shape
         ax = np.asarray(axis_uv, np.float64)
@@ -134,7 +146,7 @@ class NccContactDetector:
         drop = (self._score0 - score) / self._score0
         s = self.settings
         self._drops.append(drop)
-        del self._drops[:-(s.rise_frames + 1)]
+        del self._drops[:-(self._rise_frames + 1)]
         sudden = s.min_rise <= 0 or drop - min(self._drops[:-1], default=0.0) >= s.min_rise
         if self._streak > 0:
             sudden = True  # already confirming: the rise was seen when the streak began

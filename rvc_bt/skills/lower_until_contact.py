@@ -52,7 +52,9 @@ class LowerUntilContact(Skill):
         p = ctx.perception
         if p.frame is None or p.tip is None or p.tip.uv_px is None:
             return False
-        reading = ctx.contact_detector.start(p.frame.image, p.tip.uv_px, p.tip.axis_uv or (1.0, 0.0))
+        speed_um_per_frame = self.params.speed_mm_s * 1e3 / ctx.camera.frame_rate_hz
+        reading = ctx.contact_detector.start(p.frame.image, p.tip.uv_px, p.tip.axis_uv or (1.0, 0.0),
+                                             speed_um_per_frame=speed_um_per_frame)
         self._armed = reading.valid
         if not reading.valid:
             self.feedback_message = f"contact template refused: {reading.reason}"
