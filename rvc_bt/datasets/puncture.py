@@ -15,24 +15,34 @@ own randomized look.
 
 Storage: one `clips.npz` (crops, labels, per-clip tables) and `manifest.json` (seed, counts, SHA-256 over
 the arrays). Deterministic for (seed, clips, crop size). Eye seeds are 1_000_000 + 10_000·seed + i, so
-datasets of different seeds never share an eye and small eval seeds are never training eyes.
+datasets of different seeds never share an eye and small eval seeds are never training eyes; they are stored
+as int64, which bounds the seed (MAX_SEED). Both files are written beside their place and renamed over it, so
+a failed write (a full disk) leaves the dataset that was there whole; loading refuses a truncated or corrupt
+file with a message that says how to regenerate it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
+import os
+import struct
+import uuid
+import zipfile
+import zlib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 import cv2
 import numpy as np
+from numpy.lib.npyio import NpzFile
 from numpy.typing import NDArray
 
-from rvc_bt.errors import UsageError
+from rvc_bt.errors import RvcError, UsageError
 from rvc_bt.log import get_logger
 from rvc_bt.perception.calibration import CameraRobotCalibration
 from rvc_bt.perception.tip_tracker import TipPrior, TipTracker
@@ -45,18 +55,54 @@ KINDS: tuple[ClipKind, ...] = ("puncture", "no_puncture", "contact_only")
 KIND_WEIGHTS = (0.7, 0.15, 0.15)
 CLIPS_PER_EYE = 8
 CROP_PX = 64
+CROP_RANGE_PX = (32, 128)  # crop sizes a dataset may have (`rvc-bt train puncture` takes only the model's)
 DT_S = 1.0 / 60.0
 STATE_CODES = {"free": 0, "contact": 1, "retina_contact": 2, "sliding": 3, "in_lumen": 4, "lower_wall": 5,
                "through": 6}
 FORMAT_VERSION = 3
 OFF_TIP_FRACTION = 0.25  # clips whose crop centre sits 6-20 px off the tip along the needle (tracker failure)
 TRACKED_FRACTION = 0.8  # clips cropped around the tracked tip; the rest around the true tip
+EYE_SEED_BASE = 1_000_000  # eye seeds below this are the evaluations' (never training eyes)
+EYES_PER_SEED = 10_000  # eye seeds of one dataset seed: datasets of different seeds never share an eye
+# eye seeds are stored as int64 (clips.npz): the largest dataset seed whose last eye still fits
+MAX_SEED = (int(np.iinfo(np.int64).max) - EYE_SEED_BASE - (EYES_PER_SEED - 1)) // EYES_PER_SEED
+NPZ_NAME, MANIFEST_NAME = "clips.npz", "manifest.json"
+REQUIRED_ARRAYS = ("crops", "labels", "clip_start", "puncture_frame", "kind", "eye_seed")
 _log = get_logger("rvc_bt.datasets.puncture")
+
+
+class DatasetWriteError(RvcError, OSError):
+    """A dataset that could not be written (a full disk); the folder keeps what it held (CLI exit code 1)."""
 
 
 def eye_seed_for(dataset_seed: int, index: int) -> int:
     """The eye seed of the `index`-th eye of a dataset generated with `dataset_seed`."""
-    return 1_000_000 + 10_000 * int(dataset_seed) + int(index)
+    return EYE_SEED_BASE + EYES_PER_SEED * int(dataset_seed) + int(index)
+
+
+def check_seed(flag: str, seed: int) -> int:
+    """`seed` if it is in 0..MAX_SEED: the simulator takes eye seeds >= 0 and clips.npz stores them as int64
+    (a larger seed rendered every clip, then failed with an OverflowError when the arrays were built).
+
+    Raises:
+        UsageError: naming `flag`, the value and the range.
+    """
+    if not 0 <= seed <= MAX_SEED:
+        raise UsageError(f"{flag} {seed}: expected an integer in 0..{MAX_SEED} (eye seeds "
+                         f"{EYE_SEED_BASE} + {EYES_PER_SEED}·seed + i are stored as 64-bit integers)")
+    return seed
+
+
+def check_crop_px(flag: str, crop_px: int) -> int:
+    """`crop_px` if it is in CROP_RANGE_PX (what `crop_gray` and the network's stages make sense for).
+
+    Raises:
+        UsageError: naming `flag`, the value and the range.
+    """
+    low, high = CROP_RANGE_PX
+    if not low <= crop_px <= high:
+        raise UsageError(f"{flag} {crop_px}: expected an integer in {low}..{high} (pixels)")
+    return crop_px
 
 
 @dataclass(frozen=True)
@@ -296,12 +342,23 @@ def generate_puncture_dataset(out_dir: Path, seed: int, clips: int, crop_px: int
     """Render `clips` clips into `out_dir` (clips.npz + manifest.json); returns the manifest (blocks; CPU).
 
     Raises:
-        UsageError: clips < 1 or crop size outside 32..128.
+        UsageError: clips < 1, seed outside 0..MAX_SEED or crop size outside 32..128 (before any work).
+        DatasetWriteError: the files could not be written; a dataset already in `out_dir` is left whole.
     """
     if clips < 1:
         raise UsageError(f"dataset puncture: --clips must be >= 1, got {clips}")
-    if not 32 <= crop_px <= 128:
-        raise UsageError(f"dataset puncture: crop size must be in 32..128 px, got {crop_px}")
+    check_seed("dataset puncture: --seed", seed)
+    check_crop_px("dataset puncture: --crop-px", crop_px)
+    arrays = _render_arrays(seed, clips, crop_px, progress)
+    manifest = _manifest(arrays, seed, clips, crop_px)
+    write_dataset(out_dir, arrays, manifest)
+    _log.info("puncture dataset written", out=str(out_dir), clips=clips, frames=manifest["frames"],
+              punctures=manifest["counts"]["puncture"], sha256=manifest["sha256"])
+    return manifest
+
+
+def _render_arrays(seed: int, clips: int, crop_px: int, progress: bool) -> dict[str, NDArray[Any]]:
+    """Render every clip and gather the dataset's arrays (frames concatenated, per-clip tables)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x9C7]))
     kinds = _kinds(rng, clips)
     crops: list[NDArray[np.uint8]] = []
@@ -329,7 +386,7 @@ def generate_puncture_dataset(out_dir: Path, seed: int, clips: int, crop_px: int
     if bar is not None:
         bar.close()
     lengths = np.array([c.shape[0] for c in crops], np.int64)
-    arrays: dict[str, NDArray[Any]] = {
+    return {
         "crops": np.concatenate(crops), "labels": np.concatenate(labels), "states": np.concatenate(states),
         "clip_start": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         "eye_seed": np.asarray(table["eye_seed"], np.int64), "kind": np.asarray(table["kind"], np.int64),
@@ -339,10 +396,12 @@ def generate_puncture_dataset(out_dir: Path, seed: int, clips: int, crop_px: int
         "double_puncture": np.asarray(table["double_puncture"], np.bool_),
         "insert_speed_m_s": np.asarray(table["insert_speed_m_s"], np.float64),
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out_dir / "clips.npz", **arrays)  # type: ignore[arg-type]
+
+
+def _manifest(arrays: dict[str, NDArray[Any]], seed: int, clips: int, crop_px: int) -> dict[str, Any]:
+    """The manifest of a rendered dataset: what made it, its counts and the SHA-256 over its arrays."""
     punctured = arrays["puncture_frame"] >= 0
-    manifest: dict[str, Any] = {
+    return {
         "format_version": FORMAT_VERSION, "kind": "puncture", "seed": int(seed), "clips": int(clips),
         "crop_px": int(crop_px), "frames": int(arrays["crops"].shape[0]),
         "eye_seeds": sorted({int(s) for s in arrays["eye_seed"]}),
@@ -358,10 +417,75 @@ def generate_puncture_dataset(out_dir: Path, seed: int, clips: int, crop_px: int
                               else None},
         "sha256": arrays_digest(arrays),
     }
-    (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    _log.info("puncture dataset written", out=str(out_dir), clips=clips, frames=manifest["frames"],
-              punctures=manifest["counts"]["puncture"], sha256=manifest["sha256"])
-    return manifest
+
+
+def write_dataset(out_dir: Path, arrays: dict[str, NDArray[Any]], manifest: dict[str, Any]) -> None:
+    """Put clips.npz and manifest.json in `out_dir` (created), each written beside its place, then renamed.
+
+    A full disk or a file-size limit strikes while the temporary files are written, before either rename, so
+    a dataset already in `out_dir` stays whole and its two files still agree (renames need no space).
+
+    Raises:
+        DatasetWriteError: naming the file and the reason; no temporary file is left behind.
+    """
+    manifest_bytes = (json.dumps(manifest, indent=2) + "\n").encode()
+    writers: tuple[tuple[str, Callable[[IO[bytes]], object]], ...] = (
+        (NPZ_NAME, lambda fh: np.savez_compressed(fh, **arrays)),  # type: ignore[arg-type]
+        (MANIFEST_NAME, lambda fh: fh.write(manifest_bytes)))
+    staged: list[tuple[Path, Path]] = []
+    renamed = 0
+    target = out_dir / NPZ_NAME
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for name, write in writers:
+            target = out_dir / name
+            staged.append((_write_beside(target, write), target))
+        for tmp, target in staged:
+            os.replace(tmp, target)
+            renamed += 1
+        _fsync_folder(out_dir)
+    except BaseException as exc:
+        for tmp, _ in staged[renamed:]:
+            tmp.unlink(missing_ok=True)
+        if not isinstance(exc, OSError):
+            raise
+        raise DatasetWriteError(f"dataset puncture: --out {out_dir}: could not write {target} "
+                                f"({exc.strerror or exc}); {_what_is_left(out_dir, renamed)}") from None
+
+
+def _write_beside(target: Path, write: Callable[[IO[bytes]], object]) -> Path:
+    """Write a temporary file next to `target` (same folder: same file system, so a rename moves it in)
+    with `write`, flushed to disk; returns its path. On an error it is removed and the error goes on."""
+    tmp = target.with_name(f".{target.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "xb") as fh:  # the process's umask applies, as for any file (mkstemp makes 0o600)
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Flush the folder's entries (the renames) to disk where the platform allows it: cheap, best effort."""
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _what_is_left(out_dir: Path, renamed: int) -> str:
+    """What a failed write left in `out_dir`, for the error message."""
+    if renamed:
+        return (f"{NPZ_NAME} was replaced but {MANIFEST_NAME} was not, so the dataset there no longer loads: "
+                f"run the command again")
+    if (out_dir / NPZ_NAME).exists() or (out_dir / MANIFEST_NAME).exists():
+        return "the dataset already there is unchanged"
+    return "nothing was written"
 
 
 def _progress(total: int, enabled: bool) -> Any:
@@ -399,26 +523,96 @@ def load_puncture_dataset(data_dir: Path) -> PunctureDataset:
     """Load `data_dir`/clips.npz and manifest.json, checking the hash against the manifest.
 
     Raises:
-        UsageError: a file is missing, unreadable, or its arrays do not match the manifest's hash.
+        UsageError: the folder or a file is missing, unreadable, truncated or corrupt, or the arrays do not
+            match the manifest's hash; the message names the path and how to regenerate the dataset.
     """
-    manifest_path, npz_path = data_dir / "manifest.json", data_dir / "clips.npz"
+    manifest_path, npz_path = data_dir / MANIFEST_NAME, data_dir / NPZ_NAME
+    _check_dataset_folder(data_dir)
     for path in (manifest_path, npz_path):
         if not path.is_file():
             raise UsageError(f"puncture dataset {data_dir}: {path.name} is missing (generate it with "
                              f"`rvc-bt dataset puncture --out {data_dir}`)")
-    try:
-        manifest = json.loads(manifest_path.read_text())
-        with np.load(npz_path) as npz:
-            arrays = {name: npz[name] for name in npz.files}
-    except (OSError, ValueError, json.JSONDecodeError) as exc:
-        raise UsageError(f"puncture dataset {data_dir}: cannot read: {exc}") from exc
+    manifest = _read_manifest(manifest_path)
+    arrays = _read_arrays(npz_path, _regenerate_hint(data_dir, manifest))
     digest = arrays_digest(arrays)
     if digest != manifest.get("sha256"):
-        raise UsageError(f"puncture dataset {npz_path}: sha256 {digest} does not match the manifest's "
-                         f"{manifest.get('sha256')}")
+        raise UsageError(f"puncture dataset {npz_path}: sha256 {digest} of its arrays does not match the "
+                         f"manifest's {manifest.get('sha256')} (altered, corrupt, or from another dataset); "
+                         f"{_regenerate_hint(data_dir, manifest)}")
+    missing = [name for name in REQUIRED_ARRAYS if name not in arrays]
+    if missing:
+        raise UsageError(f"puncture dataset {npz_path}: lacks the array(s) {', '.join(missing)} (not a "
+                         f"puncture dataset of this version); {_regenerate_hint(data_dir, manifest)}")
     return PunctureDataset(crops=arrays["crops"], labels=arrays["labels"], clip_start=arrays["clip_start"],
                            puncture_frame=arrays["puncture_frame"], kind=arrays["kind"],
                            eye_seed=arrays["eye_seed"], manifest=manifest)
+
+
+def _check_dataset_folder(data_dir: Path) -> None:
+    """`data_dir` is an existing folder: a file or a typo is named as such, not as a missing manifest.json."""
+    if not data_dir.exists():
+        raise UsageError(f"puncture dataset {data_dir}: no such folder (a dataset is a folder with {NPZ_NAME} "
+                         f"and {MANIFEST_NAME}: generate one with `rvc-bt dataset puncture --out {data_dir}`)")
+    if not data_dir.is_dir():
+        what = "is a file" if data_dir.is_file() else "exists and is not a folder"
+        raise UsageError(f"puncture dataset {data_dir}: {what}, not a dataset folder (expected the folder "
+                         f"`rvc-bt dataset puncture --out DIR` wrote, with {NPZ_NAME} and {MANIFEST_NAME})")
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    """The manifest as a JSON object, or a UsageError naming the file and why it does not read."""
+    hint = f"regenerate the dataset with `rvc-bt dataset puncture --out {path.parent}`"
+    try:
+        manifest = json.loads(path.read_text())
+    except OSError as exc:
+        raise UsageError(f"puncture dataset {path}: cannot read it ({exc.strerror or exc})") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise UsageError(f"puncture dataset {path}: truncated or corrupt, not JSON ({exc}); {hint}") from None
+    if not isinstance(manifest, dict):
+        raise UsageError(f"puncture dataset {path}: expected a JSON object (seed, clips, sha256, ...), got "
+                         f"{type(manifest).__name__}; {hint}")
+    return manifest
+
+
+# what numpy and zipfile raise on a cut or damaged archive: a missing end record (BadZipFile), a bad CRC
+# (BadZipFile), a cut or damaged deflate stream (zlib.error, EOFError), a damaged header (struct.error,
+# NotImplementedError for an unknown compression method, ValueError), a seek past the end (OSError)
+_CORRUPT_ARCHIVE = (zipfile.BadZipFile, zlib.error, EOFError, struct.error, NotImplementedError, ValueError,
+                    KeyError, OSError)
+
+
+def _read_arrays(path: Path, hint: str) -> dict[str, NDArray[Any]]:
+    """Every array of the archive at `path`; a UsageError naming it when it cannot be read or decoded."""
+    try:
+        fh = path.open("rb")
+    except OSError as exc:
+        raise UsageError(f"puncture dataset {path}: cannot read it ({exc.strerror or exc})") from None
+    with fh:
+        try:
+            loaded = np.load(fh)  # allow_pickle=False: pickled data or an object array is refused (ValueError)
+            if isinstance(loaded, NpzFile):
+                with loaded:
+                    return {name: loaded[name] for name in loaded.files}
+        except _CORRUPT_ARCHIVE as exc:
+            raise UsageError(f"puncture dataset {path}: truncated or corrupt ({_error_name(exc)}: {exc}); "
+                             f"{hint}") from None
+    raise UsageError(f"puncture dataset {path}: holds a single array, not the dataset's .npz archive; {hint}")
+
+
+def _error_name(exc: BaseException) -> str:
+    """`BadZipFile` → `zipfile.BadZipFile`, `zlib.error` stays `zlib.error`; builtins keep their bare name."""
+    kind = type(exc)
+    return kind.__name__ if kind.__module__ == "builtins" else f"{kind.__module__}.{kind.__name__}"
+
+
+def _regenerate_hint(data_dir: Path, manifest: dict[str, Any]) -> str:
+    """How to make the dataset again: the command with the seed, clips and crop size the manifest records."""
+    flags = [f"--out {data_dir}"]
+    for key, flag in (("seed", "--seed"), ("clips", "--clips"), ("crop_px", "--crop-px")):
+        value = manifest.get(key)
+        if isinstance(value, int) and not isinstance(value, bool) and not (key == "crop_px" and value == CROP_PX):
+            flags.append(f"{flag} {value}")
+    return f"regenerate it with `rvc-bt dataset puncture {' '.join(flags)}`"
 
 
 def plan_as_dict(plan: ClipPlan) -> dict[str, Any]:
