@@ -32,6 +32,7 @@ def test_navigation_tree_runs_end_to_end_in_lockstep(tmp_path: Path) -> None:
     assert summary["rcm_error_max_um"] <= 10.0
     assert summary["tissue_damage"] is False and summary["double_puncture"] is False
     assert 0 < summary["duration_s"] <= 20.0
+    assert summary["weights"] is None  # this tree runs no puncture detector
 
 
 def test_navigation_starts_when_the_defocused_tip_is_invisible_at_home(tmp_path: Path) -> None:
@@ -151,6 +152,7 @@ def test_grazing_contact_does_not_crash_the_simulator(tmp_path: Path) -> None:
                                "--json", str(out)), capture_output=True, text=True, timeout=240, cwd=ROOT)
     summary = json.loads(out.read_text())
     assert summary["status"] != "device_lost", summary["reason"]
+    assert summary["weights"].endswith("weights/puncture.pt")  # the shipped ones, named in the summary
     assert proc.returncode in (0, 1)
 
 

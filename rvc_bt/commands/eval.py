@@ -33,7 +33,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="EP",
                         help="use a running simulator at this Zenoh endpoint instead of starting one")
     parser.add_argument("--gamma", type=float, default=None, help="contact: NCC drop threshold γ")
-    parser.add_argument("--speed-mm-s", type=float, default=None, help="contact: lowering speed (mm/s)")
+    parser.add_argument("--speed-mm-s", type=float, default=None,
+                        help="contact: lowering speed; puncture: insertion speed along the needle (mm/s)")
+    parser.add_argument("--weights", type=Path, default=None,
+                        help="puncture: weights to evaluate (default: the shipped ones), e.g. a retrained .pt")
+
+
+# Which evaluation reads each optional flag: any other refuses it rather than ignore it.
+_FLAG_USERS = {"gamma": ("contact",), "speed_mm_s": ("contact", "puncture"), "weights": ("puncture",)}
+
+
+def _refuse_unused(args: argparse.Namespace) -> None:
+    unused = [name for name, users in _FLAG_USERS.items()
+              if getattr(args, name) is not None and args.which not in users]
+    if unused:
+        flags = ", ".join(f"--{n.replace('_', '-')} (used by eval {'/'.join(_FLAG_USERS[n])})" for n in unused)
+        raise UsageError(f"eval {args.which} does not use {flags}")
 
 
 def _stat_line(name: str, stat: dict[str, Any], unit: str) -> str:
@@ -46,6 +61,7 @@ def _stat_line(name: str, stat: dict[str, Any], unit: str) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.runs < 1:
         raise UsageError(f"--runs {args.runs}: expected at least 1")
+    _refuse_unused(args)
     int_at_least("--seed", args.seed, 0)  # the simulator's eye generator takes non-negative seeds only
     if args.json:  # checked now: a path that fails after the evaluation would lose its summary
         writable_file("--json", args.json)
@@ -97,5 +113,18 @@ def _evaluate_puncture(args: argparse.Namespace, connect: tuple[str, ...]) -> di
     except (ImportError, AttributeError) as exc:
         raise NotAvailableError(f"`eval puncture` needs the puncture detector (issue 5), not in this build: {exc}"
                                 ) from None
-    result: dict[str, Any] = evaluate(args.runs, args.seed, connect=connect)
+    kwargs: dict[str, Any] = {}
+    if args.speed_mm_s is not None:
+        if not 0 < args.speed_mm_s <= 1.0:  # NaN included
+            raise UsageError(f"--speed-mm-s {args.speed_mm_s}: expected 0 < speed <= 1 mm/s")
+        kwargs["speed_m_s"] = args.speed_mm_s * 1e-3
+    if args.weights is not None:
+        from rvc_bt.puncture.detector import load_weights
+
+        load_weights(args.weights)  # a missing or foreign file: exit 2 before any simulator starts
+        kwargs["weights"] = args.weights
+    result: dict[str, Any] = evaluate(args.runs, args.seed, connect=connect, **kwargs)
+    from rvc_bt.puncture.detector import default_weights_path
+
+    result["weights"] = str(args.weights if args.weights is not None else default_weights_path())
     return result

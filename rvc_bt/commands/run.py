@@ -59,6 +59,16 @@ def _yes_no(value: bool | None) -> str:
     return "—" if value is None else ("yes" if value else "no")
 
 
+def _weights_used(tree: Any, weights: Path | None) -> str | None:
+    """The puncture weights the trial loaded (None when its tree runs no puncture detector)."""
+    from rvc_bt.executive.session import tree_needs
+    from rvc_bt.puncture.detector import default_weights_path
+
+    if not tree_needs(tree, "puncture_detector"):
+        return None
+    return str(weights if weights is not None else default_weights_path())
+
+
 def _goal(goal_px: Any) -> str:
     """`(259.0, 85.0) px`, or "—" when the trial never had a goal."""
     if not goal_px:
@@ -152,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
         result = run_trial(options)
         if attachment is not None:  # the simulator's own report of its seed, where one answered
             seed = attachment.seed
-        summary = {**trial_summary(0 if seed is None else seed, args.tree, tree, result, recording), "seed": seed}
+        summary = {**trial_summary(0 if seed is None else seed, args.tree, tree, result, recording), "seed": seed,
+                   "weights": _weights_used(tree, args.weights)}
     finally:
         if attachment is not None:
             attachment.close(summary or None)

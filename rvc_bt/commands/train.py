@@ -52,12 +52,21 @@ def run(args: argparse.Namespace) -> int:
         kwargs["steps"] = args.steps
     config = TrainConfig(**kwargs)
     summary = train_and_save(data, args.out, config, validation, progress=not args.no_progress)
-    print(f"{args.out}: {summary['steps_done']} steps in {summary['wall_s'] / 60:.1f} min, "
-          f"loss {summary['loss_first50']:.3f} → {summary['loss_last50']:.3f}")
+    done, resumed = summary["steps_done"], summary.get("resumed_from_step", 0)
+    steps = f"steps {resumed + 1}–{done} of {config.steps}" if resumed else f"{done} steps"
+    print(f"{args.out}: {steps} in {summary['wall_s'] / 60:.1f} min, "
+          f"loss {_num(summary['loss_first50'], '.3f')} → {_num(summary['loss_last50'], '.3f')}"
+          + (" (this run)" if resumed else ""))
     if "validation" in summary:
         v = summary["validation"]
-        print(f"held-out: AUC {v['roc_auc']:.4f}, missed {v['missed']}/{v['punctured_clips']}, "
-              f"false alarms {v['false_alarms']}/{v['clips']}, delay median {v['delay_frames']['median']} frames")
+        auc = _num(v["roc_auc"], ".4f") if v["roc_auc"] is not None else "n/a (needs punctured and unpunctured frames)"
+        print(f"held-out: AUC {auc}, missed {v['missed']}/{v['punctured_clips']}, false alarms "
+              f"{v['false_alarms']}/{v['clips']}, delay median {_num(v['delay_frames'].get('median'), 'g')} frames")
     if args.json:
         write_summary("--json", args.json, summary)
     return 0
+
+
+def _num(value: object, spec: str) -> str:
+    """A number in `spec`, or "—" where there is none (no steps in this run, no delays measured)."""
+    return format(value, spec) if isinstance(value, int | float) and math.isfinite(value) else "—"

@@ -84,7 +84,8 @@ def run_lowering(h: SimHarness, settings: NccSettings, speed_m_s: float = LOWER_
         run.missed, run.note = True, "tip not found when lowering starts"
         return run
     detector = NccContactDetector(settings)
-    armed = detector.start(step.frame.image, estimate.uv_px, estimate.axis_uv or (1.0, 0.0))
+    armed = detector.start(step.frame.image, estimate.uv_px, estimate.axis_uv or (1.0, 0.0),
+                           speed_um_per_frame=speed_m_s * 1e6 / cam.frame_rate_hz)  # as LowerUntilContact
     if not armed.valid:
         run.missed, run.note = True, f"detector not armed: {armed.reason}"
         return run

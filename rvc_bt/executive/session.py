@@ -102,7 +102,8 @@ class TrialResult:
     trial_id: str
 
 
-def _needs(tree: LoadedTree, what: str) -> bool:
+def tree_needs(tree: LoadedTree, what: str) -> bool:
+    """Whether any node of the tree (or its abort policy) requires the context service `what`."""
     return any(isinstance(node, Plugin) and what in node.requires for node in tree.nodes.values())
 
 
@@ -167,7 +168,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
         else:
             calibration = CameraRobotCalibration.prior(camera.width, camera.height, camera.px_per_mm)
         puncture_detector = None
-        if _needs(options.tree, "puncture_detector"):
+        if tree_needs(options.tree, "puncture_detector"):
             from rvc_bt.puncture.detector import PunctureDetector
 
             puncture_detector = PunctureDetector(options.weights_file)

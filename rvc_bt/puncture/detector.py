@@ -10,6 +10,9 @@ The decoder is not part of the weights: inference never runs it.
 
 from __future__ import annotations
 
+import contextlib
+import json
+import sys
 import time
 from dataclasses import dataclass
 from importlib import resources
@@ -20,9 +23,10 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from rvc_bt.errors import UsageError, WeightsError, short_repr
+from rvc_bt.errors import RvcError, UsageError, WeightsError, short_repr
 from rvc_bt.puncture.model import ModelConfig, PunctureNet
 from rvc_bt.puncture.windows import WindowBuffer, WindowSpec, crop_gray
+from rvc_bt.summary_file import strict_json
 
 WEIGHTS_FORMAT = "rvc-bt-puncture"
 WEIGHTS_VERSION = 1
@@ -37,12 +41,34 @@ def default_weights_path() -> Path:
     return Path(str(resources.files("rvc_bt") / "weights" / "puncture.pt"))
 
 
+class WeightsWriteError(RvcError, OSError):
+    """Weights that could not be written; the file keeps what it held, the summary went to stderr (exit 1)."""
+
+
 def save_weights(model: PunctureNet, path: Path, summary: dict[str, Any]) -> None:
-    """Write inference weights (no decoder) with the model config and the training summary."""
+    """Write inference weights (no decoder) with the model config and the training summary, whole or not at
+    all: into a temporary file beside `path`, then renamed over it.
+
+    Raises:
+        WeightsWriteError: naming `path` and the reason, after printing the summary to stderr; `path` is as
+            it was (a disk-full or quota failure no longer destroys the previous weights).
+    """
     state = {k: v for k, v in model.state_dict().items() if not k.startswith("decoder.")}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION, "config": model.config.as_dict(),
-                "state_dict": state, "summary": summary}, path)
+    blob = {"format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION, "config": model.config.as_dict(),
+            "state_dict": state, "summary": summary}
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(blob, tmp)
+        tmp.replace(path)
+    except (OSError, RuntimeError) as exc:  # torch reports a failed write as RuntimeError ("enforce fail")
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        sys.stderr.write(json.dumps(strict_json(summary), indent=2) + "\n")
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).strip().splitlines()[0]
+        why = why if len(why) <= 120 else why[:117] + "..."
+        raise WeightsWriteError(f"puncture weights {path}: could not be written ({why}); it keeps "
+                                f"what it held, and the training summary is printed above on stderr") from None
 
 
 def torch_load_problem(exc: Exception) -> str:
@@ -57,6 +83,9 @@ def torch_load_problem(exc: Exception) -> str:
         lines = [line.strip() for line in tail.splitlines() if line.strip()]
         text = lines[0] if lines else "unreadable pickle"
     first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
+    if "PytorchStreamReader" in first or "central directory" in first or "miniz" in first:
+        return f"{type(exc).__name__}: the file is truncated, or not a torch file"
+    first = first.split(". ")[0]  # the first sentence: torch's further advice is not about this file
     first = first if len(first) <= 160 else first[:157] + "..."
     return f"{type(exc).__name__}: {first}; the file is corrupt or not a torch file"
 
@@ -69,6 +98,8 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
             not fit the network it describes.
     """
     path = Path(path) if path is not None else default_weights_path()
+    if path.is_dir():
+        raise PunctureWeightsError(f"puncture weights {path}: is a folder, not a weights file (.pt)")
     if not path.is_file():
         raise PunctureWeightsError(f"puncture weights {path}: file not found (train them with "
                                    f"`rvc-bt train puncture --data DIR --out {path}`)")
@@ -76,6 +107,10 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises pickle/zip/runtime errors of several kinds on a bad file
         raise PunctureWeightsError(f"puncture weights {path}: cannot be read ({torch_load_problem(exc)})") from exc
+    if isinstance(blob, dict) and "optimizer" in blob and "step" in blob and "format" not in blob:
+        raise PunctureWeightsError(f"puncture weights {path}: this is a training checkpoint (step "
+                                   f"{blob.get('step')!r}), not weights: pass the .pt file that "
+                                   f"`rvc-bt train puncture --out` wrote")
     if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
         found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
         raise PunctureWeightsError(f"puncture weights {path}: expected format {WEIGHTS_FORMAT!r}, got {found!r}")
@@ -87,7 +122,11 @@ def load_weights(path: Path | None = None) -> tuple[PunctureNet, dict[str, Any]]
         model = PunctureNet(config)
         missing, unexpected = model.load_state_dict(state, strict=False)
     except (KeyError, TypeError, RuntimeError, UsageError) as exc:
-        raise PunctureWeightsError(f"puncture weights {path}: tensors do not fit the network: {exc}") from exc
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        shown = "; ".join(lines[1:3] if len(lines) > 1 else lines[:1])
+        more = f" (and {len(lines) - 3} more)" if len(lines) > 3 else ""
+        raise PunctureWeightsError(f"puncture weights {path}: its tensors do not fit the network its config "
+                                   f"describes: {short_repr(shown, 240)}{more}") from exc
     missing = [k for k in missing if not k.startswith("decoder.")]
     if missing or unexpected:
         raise PunctureWeightsError(f"puncture weights {path}: missing tensors {missing[:5]}, "

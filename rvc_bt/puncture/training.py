@@ -11,6 +11,8 @@ Evaluation (`evaluate_model`) replays every clip frame by frame exactly as the d
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,7 +24,7 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 
 from rvc_bt.datasets.puncture import PunctureDataset
-from rvc_bt.errors import UsageError
+from rvc_bt.errors import UsageError, short_repr
 from rvc_bt.log import get_logger
 from rvc_bt.puncture.detector import ConfirmationRule, save_weights, torch_load_problem
 from rvc_bt.puncture.model import ModelConfig, PunctureNet, normalize_crops
@@ -57,7 +59,8 @@ class TrainConfig:
 
 @dataclass
 class TrainResult:
-    """What a run produced: loss history (per step), wall time, steps done, the trained model."""
+    """What a run produced: loss history (per step of this run), wall time, steps done (in all, counting a
+    resumed checkpoint's), the step it resumed from, the trained model."""
 
     losses: list[float]
     bce: list[float]
@@ -65,6 +68,53 @@ class TrainResult:
     steps_done: int
     stopped_early: bool
     model: PunctureNet
+    resumed_from_step: int = 0
+
+
+# Settings that do not change what a step computes: a checkpoint resumes under other values of these.
+_FREE_SETTINGS = ("threads", "max_minutes", "checkpoint_every")
+
+
+def training_identity(data: PunctureDataset, config: TrainConfig) -> dict[str, Any]:
+    """What a checkpoint must have been trained with to be resumed: the data (its SHA-256 and size) and every
+    setting that changes a step (seed, steps, aux weight, the network's shape, ...)."""
+    settings = {k: v for k, v in config.as_dict().items() if k not in _FREE_SETTINGS}
+    return {"data_sha256": data.manifest.get("sha256"), "data_clips": int(data.clips), **settings}
+
+
+def _identity_problem(found: Any, expected: dict[str, Any]) -> str | None:
+    """Why a checkpoint's recorded identity differs from this training's (None when it matches)."""
+    if not isinstance(found, dict):
+        return "it records no training settings (written by an older rvc-bt)"
+    changed = [k for k in expected if found.get(k) != expected[k]] + [k for k in found if k not in expected]
+    if not changed:
+        return None
+    shown = "; ".join(f"{k}: {short_repr(found.get(k), 40)} there, {short_repr(expected.get(k), 40)} now"
+                      for k in changed[:4])
+    return f"it was trained with other settings ({shown}{'; ...' if len(changed) > 4 else ''})"
+
+
+class _StopRequest:
+    """Ctrl-C while training: the step in progress finishes, a checkpoint is written, then the run stops
+    (a second Ctrl-C stops at once). Only the main thread can take the signal; elsewhere this does nothing."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+
+    def __enter__(self) -> _StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def _on_sigint(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def _chunk(rng: np.random.Generator, data: PunctureDataset, clip: int, spec: WindowSpec, windows: int,
@@ -108,25 +158,33 @@ def train_model(data: PunctureDataset, config: TrainConfig, checkpoint: Path | N
     model = PunctureNet(config.model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     start_step = 0
+    identity = training_identity(data, config)
     if checkpoint is not None and checkpoint.is_file():
         try:  # plain data and tensors only: a checkpoint never needs to run code to load
             state = torch.load(checkpoint, weights_only=True)
+        except Exception as exc:  # torch and pickle raise many kinds on a bad or foreign file
+            raise UsageError(f"train puncture: checkpoint {checkpoint}: cannot resume from it "
+                             f"({torch_load_problem(exc)}); delete it to train from the start") from exc
+        mismatch = _identity_problem(state.get("identity") if isinstance(state, dict) else None, identity)
+        if mismatch is not None:
+            raise UsageError(f"train puncture: checkpoint {checkpoint}: cannot resume from it: {mismatch}; delete "
+                             f"it to train from the start, or train into another --out")
+        try:
             model.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
             rng.bit_generator.state = state["rng"]
             torch.set_rng_state(state["torch_rng"])
             start_step = int(state["step"])
-        except Exception as exc:  # torch and pickle raise many kinds on a bad or foreign file
-            problem = torch_load_problem(exc) if not isinstance(exc, KeyError | TypeError | ValueError) else (
-                f"{type(exc).__name__}: {exc}; not a checkpoint of this training")
-            raise UsageError(f"train puncture: checkpoint {checkpoint}: cannot resume from it ({problem}); delete "
-                             f"it to train from the start") from exc
+        except Exception as exc:  # its tensors or states do not fit (KeyError, RuntimeError, ...)
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise UsageError(f"train puncture: checkpoint {checkpoint}: cannot resume from it ({type(exc).__name__}: "
+                             f"{short_repr(first, 120)}; not a checkpoint of this training); delete it to train "
+                             f"from the start") from exc
+        if start_step >= config.steps:
+            raise UsageError(f"train puncture: checkpoint {checkpoint} is at step {start_step} of {config.steps}: "
+                             f"this training is complete (its weights are the --out file it wrote); delete the "
+                             f"checkpoint to train again")
         _log.info("resumed from checkpoint", checkpoint=str(checkpoint), step=start_step)
-    spec = WindowSpec(config.model.window_length, config.model.window_stride)
-    offsets = torch.arange(0, spec.span_frames + 1, spec.stride)
-    win_idx = torch.arange(config.chunk_windows)[:, None] + offsets[None, :]  # (K, T) into the chunk
-    punctured = np.nonzero(data.puncture_frame >= 0)[0]
-    crops = torch.from_numpy(data.crops)
     losses: list[float] = []
     bces: list[float] = []
     bar = None
@@ -137,12 +195,39 @@ def train_model(data: PunctureDataset, config: TrainConfig, checkpoint: Path | N
     started = time.monotonic()
     stopped_early = False
     model.train()
-    step = start_step
+    with _StopRequest() as stop:
+        step = _steps(data, config, model, optimizer, rng, start_step, checkpoint, identity, stop, bar,
+                      losses, bces, started)
+    if step < config.steps:
+        stopped_early = True
+    if bar is not None:
+        bar.close()
+    if stop.requested and step < config.steps:  # Ctrl-C: the last whole step's checkpoint is written; no weights
+        raise KeyboardInterrupt
+    model.eval()
+    return TrainResult(losses=losses, bce=bces, wall_s=time.monotonic() - started, steps_done=step,
+                       stopped_early=stopped_early, model=model, resumed_from_step=start_step)
+
+
+def _steps(data: PunctureDataset, config: TrainConfig, model: PunctureNet, optimizer: torch.optim.Optimizer,
+           rng: np.random.Generator, start_step: int, checkpoint: Path | None, identity: dict[str, Any],
+           stop: _StopRequest, bar: Any, losses: list[float], bces: list[float], started: float) -> int:
+    """The optimizer steps from `start_step`, until `config.steps`, the time limit or a Ctrl-C; returns the
+    steps done. A stop before the end writes a checkpoint at that step boundary (exact to resume from)."""
+    spec = WindowSpec(config.model.window_length, config.model.window_stride)
+    offsets = torch.arange(0, spec.span_frames + 1, spec.stride)
+    win_idx = torch.arange(config.chunk_windows)[:, None] + offsets[None, :]  # (K, T) into the chunk
+    punctured = np.nonzero(data.puncture_frame >= 0)[0]
+    crops = torch.from_numpy(data.crops)
     for step in range(start_step, config.steps):
-        if (time.monotonic() - started) / 60.0 > config.max_minutes:
-            stopped_early = True
-            _log.warning("training stopped at the time limit", step=step, max_minutes=config.max_minutes)
-            break
+        timed_out = (time.monotonic() - started) / 60.0 > config.max_minutes
+        if timed_out or stop.requested:
+            if timed_out:
+                _log.warning("training stopped at the time limit", step=step, max_minutes=config.max_minutes)
+            if checkpoint is not None and step > start_step:
+                _save_checkpoint(checkpoint, model, optimizer, rng, step, identity)
+                _log.info("checkpoint written", checkpoint=str(checkpoint), step=step)
+            return step
         for group in optimizer.param_groups:
             group["lr"] = _lr(step, config)
         half = config.batch_clips // 2
@@ -176,22 +261,16 @@ def train_model(data: PunctureDataset, config: TrainConfig, checkpoint: Path | N
             bar.update(1)
             bar.set_postfix(loss=f"{losses[-1]:.3f}", bce=f"{bces[-1]:.3f}")
         if checkpoint is not None and (step + 1) % config.checkpoint_every == 0:
-            _save_checkpoint(checkpoint, model, optimizer, rng, step + 1)
-    else:
-        step = config.steps
-    if bar is not None:
-        bar.close()
-    model.eval()
-    return TrainResult(losses=losses, bce=bces, wall_s=time.monotonic() - started, steps_done=step,
-                       stopped_early=stopped_early, model=model)
+            _save_checkpoint(checkpoint, model, optimizer, rng, step + 1, identity)
+    return config.steps
 
 
 def _save_checkpoint(path: Path, model: PunctureNet, optimizer: torch.optim.Optimizer,
-                     rng: np.random.Generator, step: int) -> None:
+                     rng: np.random.Generator, step: int, identity: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "rng": rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(), "step": step}, tmp)
+                "torch_rng": torch.get_rng_state(), "step": step, "identity": identity}, tmp)
     tmp.replace(path)
 
 
@@ -267,14 +346,24 @@ def _auc(scores: NDArray[np.float64], labels: NDArray[np.bool_]) -> float | None
 
 def train_and_save(data: PunctureDataset, out: Path, config: TrainConfig, validation: PunctureDataset | None = None,
                    progress: bool = False) -> dict[str, Any]:
-    """Train, evaluate on `validation` (held-out eyes) when given, and write the weights to `out`."""
+    """Train, evaluate on `validation` (held-out eyes) when given, and write the weights to `out`.
+
+    Raises:
+        UsageError: before any training, when `validation`'s crops do not fit the network (besides
+            `train_model`'s own checks).
+        WeightsWriteError: `out` could not be written (it keeps what it held; the summary is on stderr).
+    """
+    if validation is not None and validation.crops.shape[1] != config.model.crop_px:
+        raise UsageError(f"train puncture: --val crops are {validation.crops.shape[1]} px, the model expects "
+                         f"{config.model.crop_px} px (generate it with `rvc-bt dataset puncture --crop-px "
+                         f"{config.model.crop_px}`)")
     checkpoint = out.with_name(out.stem + ".ckpt")
     result = train_model(data, config, checkpoint=checkpoint, progress=progress)
     summary: dict[str, Any] = {
         "data": {"seed": data.manifest.get("seed"), "sha256": data.manifest.get("sha256"),
                  "clips": data.clips, "counts": data.manifest.get("counts")},
         "train": config.as_dict(), "wall_s": result.wall_s, "steps_done": result.steps_done,
-        "stopped_early": result.stopped_early,
+        "resumed_from_step": result.resumed_from_step, "stopped_early": result.stopped_early,
         "loss_first50": float(np.mean(result.losses[:50])) if result.losses else None,
         "loss_last50": float(np.mean(result.losses[-50:])) if result.losses else None,
         "bce_last50": float(np.mean(result.bce[-50:])) if result.bce else None,
