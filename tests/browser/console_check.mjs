@@ -98,7 +98,9 @@ async function pageCases(page, opt, shot, result) {
   for (const c of opt.cases) {  // one case that throws in the page is recorded and does not hide the others
     let renderError = null;
     try {
-      await page.evaluate((s) => window.rvcConsole.renderStatus(s), { ...live, ...c.status });
+      // A fresh snapshot unless the case says otherwise: the live status's age grows while a slow machine
+      // runs the cases, and past 3 s the page rightly shows "no snapshot for N s" instead of the state.
+      await page.evaluate((s) => window.rvcConsole.renderStatus(s), { ...live, snapshot_age_s: 0, ...c.status });
     } catch (err) {
       renderError = String(err.message || err).split("\n")[0];
     }
