@@ -15,7 +15,9 @@ from rvc_bt.recording.reader import read_recording
 ROOT = Path(__file__).resolve().parents[1]
 
 def test_two_trial_bench_writes_every_trial_and_the_design_keys(tmp_path: Path) -> None:
-    summary = bench_trials(2, 21, ROOT / "trees/navigate_only.yaml", None, tmp_path, workers=2, progress=False)
+    summary = bench_trials(2, 21, ROOT / "trees/navigate_only.yaml", None, tmp_path, workers=2, progress=False,
+                           overrides=("navigate.speed_mm_s=0.5",))
+    assert summary["overrides"] == ["navigate.speed_mm_s=0.5"]
     for key in ("trials", "success_rate", "xy_error_um", "contact_overshoot_um", "puncture_overshoot_um",
                 "duration_s", "double_punctures", "tissue_damage", "rcm_error_max_um", "wall_s"):
         assert key in summary, key
@@ -28,9 +30,22 @@ def test_two_trial_bench_writes_every_trial_and_the_design_keys(tmp_path: Path) 
     table = trials_table(summary)
     assert "24/24" in table and "XY error" in table
     assert json.loads((tmp_path / "bench_trials.json").read_text())["trials"] == 2
-    for t in per_trial:  # recorded by default, one readable MCAP per trial
+    for t in per_trial:  # recorded by default, one readable MCAP per trial, with what reproduces it
         assert t["recording"] == str(tmp_path / f"trial_{t['seed']}.mcap")
-        assert read_recording(Path(t["recording"])).count("/rvc/robot/state") > 0
+        assert t["overrides"] == ["navigate.speed_mm_s=0.5"] and t["weights"] is None  # no CNN in this tree
+        recording = read_recording(Path(t["recording"]))
+        assert recording.count("/rvc/robot/state") > 0
+        meta = recording.meta
+        assert meta["overrides"] == ["navigate.speed_mm_s=0.5"] and meta["rvc_bt_version"]
+        assert meta["params"]["navigate"]["speed_mm_s"] == 0.5 and len(meta["tree_sha256"]) == 64
+
+
+def test_a_bad_override_is_refused_before_any_worker_starts(tmp_path: Path) -> None:
+    from rvc_bt.errors import TreeError
+
+    with pytest.raises(TreeError, match="no node named 'navigat'"):
+        bench_trials(1, 0, ROOT / "trees/navigate_only.yaml", None, tmp_path, overrides=("navigat.speed_mm_s=1",))
+    assert not list(tmp_path.iterdir())  # nothing written, nothing started
 
 
 def test_a_stuck_trial_is_a_failure_record_and_the_bench_goes_on(tmp_path: Path) -> None:

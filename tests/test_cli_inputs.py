@@ -82,12 +82,13 @@ def test_run_refuses_record_together_with_no_record(nothing_starts: list[str],
     (["mpc", "--tree", "trees/x.yaml", "--workers", "2"],
      "bench mpc does not use --tree (used by bench trials, latency, soak), --workers (used by bench trials)"),
     (["sim", "--trials", "3"], "bench sim does not use --trials"),
+    (["mpc", "--set", "lower.speed_mm_s=0.05"], "bench mpc does not use --set (used by bench trials)"),
     (["latency", "--motion", "5,0.3"], "bench latency does not use --motion (used by bench trials)"),
     (["soak", "--no-record"], "bench soak does not use --no-record"),
     (["trials", "--duration", "5"], "bench trials does not use --duration (used by bench sim)"),
 ], ids=["mpc-procedures", "mpc-horizon", "mpc-seed", "sim-duration-nan", "sim-duration-negative", "sim-repeat",
         "trials-trials", "trials-workers", "trials-motion", "latency-trials", "soak-trials", "mpc-unused",
-        "sim-unused", "latency-unused", "soak-unused", "trials-unused"])
+        "sim-unused", "mpc-set", "latency-unused", "soak-unused", "trials-unused"])
 def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, nothing_starts: list[str],
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     err = _refused(["bench", *argv], capsys)

@@ -21,6 +21,7 @@ from matplotlib.transforms import Bbox
 from rvc_bt.perception.contact_ncc import NccSettings
 from rvc_bt.puncture.detector import ConfirmationRule
 from rvc_bt.recording import Recording, read_recording
+from rvc_bt.report.compare import variant_notes
 from rvc_bt.report.figures import draw_scores, draw_trial
 from rvc_bt.report.series import AFTER_TREE, Threshold, TrialSeries, trial_series
 
@@ -50,6 +51,26 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return path, json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+@pytest.fixture(scope="module")
+def recorded_again(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same trial run again (another trial id, the same numbers: lockstep is deterministic)."""
+    path = tmp_path_factory.mktemp("rec2") / "again.mcap"
+    proc = subprocess.run([sys.executable, "-c", RECORD, "trees/cannulation.yaml", "5", str(path)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return path
+
+
+@pytest.fixture(scope="module")
+def navigated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Another protocol on the same eye: navigation only."""
+    path = tmp_path_factory.mktemp("rec3") / "nav5.mcap"
+    proc = subprocess.run([sys.executable, "-c", RECORD, "trees/navigate_only.yaml", "5", str(path)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return path
+
+
 def test_report_numbers_match_the_run_summary(recorded: tuple[Path, dict]) -> None:
     path, metrics = recorded
     s = trial_series(read_recording(path))
@@ -76,10 +97,10 @@ def test_report_duration_without_the_run_summary_is_the_run_s_definition(recorde
     assert s.duration_s == pytest.approx(recorded[1]["duration_s"], abs=1e-9)
 
 
-def test_report_command_writes_figures_and_a_comparison(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+def test_report_command_writes_figures_and_a_comparison(recorded: tuple[Path, dict], recorded_again: Path,
+                                                        tmp_path: Path) -> None:
     path, metrics = recorded
-    copy = tmp_path / "again.mcap"
-    copy.write_bytes(path.read_bytes())
+    copy = recorded_again
     out = tmp_path / "report"
     proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "report", str(path), str(copy), "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -233,10 +254,9 @@ def test_comparison_navigation_leaves_out_the_samples_after_the_tree(recorded: t
 _NUMBER = r"(?:-?\d+\.\d µm|—)"
 
 
-def test_report_prints_numbers_with_units(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+def test_report_prints_numbers_with_units(recorded: tuple[Path, dict], recorded_again: Path, tmp_path: Path) -> None:
     path, _ = recorded
-    copy_path = tmp_path / "again.mcap"
-    copy_path.write_bytes(path.read_bytes())
+    copy_path = recorded_again
     proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "report", str(path), str(copy_path), "--out",
                            str(tmp_path / "report")], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -259,7 +279,8 @@ def test_report_of_a_cut_short_recording_prints_dashes_and_no_warnings(recorded:
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "Warning" not in proc.stderr and "No artists" not in proc.stderr, proc.stderr[-2000:]
-    assert re.search(r"^cut: XY error —, contact overshoot —, puncture overshoot —, duration \d+\.\d s$",
+    # cut short: its duration is only a lower bound, so none is given
+    assert re.search(r"^cut: XY error —, contact overshoot —, puncture overshoot —, duration —$",
                      proc.stdout, re.M), proc.stdout
     assert "cut short" in proc.stdout
 
@@ -281,3 +302,36 @@ def test_replay_past_the_end_says_it_shows_the_last_tree(recorded: tuple[Path, d
     note = f"(t is past the end of the recording, {duration_s:.1f} s: showing the last tree)"
     assert note in past and "past the end" not in inside
     assert "✔ cannulation [Sequence]" in past or "✕ cannulation [Sequence]" in past
+
+
+def test_a_recording_given_twice_counts_once(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+    path, _ = recorded
+    copy = tmp_path / "copy.mcap"  # the same trial under another name
+    copy.write_bytes(path.read_bytes())
+    proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "report", str(path), str(path), str(copy), "--out",
+                           str(tmp_path / "r")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert len(summary["trials"]) == 1 and summary["duplicates"] == [str(path), str(copy)]
+    assert proc.stdout.count("is a recording already given (the same file or trial): counted once") == 2
+
+
+def test_two_protocols_get_statistics_each(recorded: tuple[Path, dict], recorded_again: Path, navigated: Path,
+                                           tmp_path: Path) -> None:
+    path, metrics = recorded
+    proc = subprocess.run([sys.executable, "-m", "rvc_bt.cli", "report", str(path), str(navigated), str(recorded_again),
+                           "--out", str(tmp_path / "r")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    by_name = {v["variant"]: v for v in summary["variants"]}
+    assert set(by_name) == {"cannulation.yaml", "navigate_only.yaml"}
+    assert by_name["cannulation.yaml"]["stats"]["trials"] == 2 and by_name["cannulation.yaml"]["seeds"] == [5, 5]
+    assert by_name["navigate_only.yaml"]["stats"]["puncture_overshoot_um"]["n"] == 0
+    assert by_name["cannulation.yaml"]["stats"]["xy_error_um"]["median"] == pytest.approx(metrics["xy_error_um"],
+                                                                                           abs=1e-6)
+    assert summary["notes"] == []  # the same eye (seed 5) in both: nothing to warn about
+    assert variant_notes([{"variant": "a", "seeds": [1, 2]}, {"variant": "b", "seeds": [2, 3]}]) == [
+        "the variants ran different eyes: 'a' seeds [1, 2], 'b' seeds [2, 3] (compare like seeds for a paired "
+        "result)"]
+    assert "variant cannulation.yaml (2 trials, seeds [5, 5]):" in proc.stdout
+    assert all(row["seed"] == 5 and row["variant"] for row in summary["trials"])

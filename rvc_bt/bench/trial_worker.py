@@ -4,7 +4,8 @@ A fresh `rvc-bt run` per trial pays an interpreter, torch import, simulator star
 time (seconds). A worker pays them once: it reads eye seeds from stdin (one per line), resets its
 `SharedSimulator` to each, runs the tree, records the trial, and answers each seed with one line
 `RESULT {json}` (the trial's `rvc-bt run --json` summary) on stdout. Logs go to stderr. EOF on stdin ends it.
-`python -m rvc_bt.bench.trial_worker --tree F --out DIR [--motion A,F] [--no-record] [--max-duration S]`.
+`python -m rvc_bt.bench.trial_worker --tree F --out DIR [--motion A,F] [--no-record] [--max-duration S]
+[--set NODE.PARAM=VALUE]...`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import argparse
 import json
 import signal
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,26 +22,31 @@ RESULT_PREFIX = "RESULT "
 
 
 def run_seed(seed: int, tree_path: Path, out_dir: Path, shared: Any, record: bool,
-             max_duration_s: float, labels: dict[str, Any] | None = None) -> dict[str, Any]:
+             max_duration_s: float, labels: dict[str, Any] | None = None,
+             overrides: Sequence[str] = ()) -> dict[str, Any]:
     """One trial on `seed` against the kept simulator; its summary (a failure record if it raised).
 
-    `labels` go into the recording's metadata beside the seed and the tree (default: bench "trials").
+    `labels` go into the recording's metadata beside the seed and the tree's provenance (default: bench
+    "trials"); `overrides` are `--set NODE.PARAM=VALUE` texts applied to the tree, as `rvc-bt run` does.
     """
-    from rvc_bt.evaluation.trial_summary import trial_summary
+    from rvc_bt.evaluation.trial_summary import provenance, trial_summary
     from rvc_bt.executive.session import TrialOptions, run_trial
     from rvc_bt.recording.attach import RecordingAttachment
     from rvc_bt.tree.load import load_tree
 
     recording = out_dir / f"trial_{seed}.mcap" if record else None
-    metadata = {"seed": seed, "tree": str(tree_path), **(labels if labels is not None else {"bench": "trials"})}
-    attachment = (RecordingAttachment(recording, metadata)
-                  if recording is not None else None)
+    attachment = None
     summary: dict[str, Any] | None = None
     try:
-        tree = load_tree(tree_path)  # a fresh tree each trial: behaviours keep state
+        tree = load_tree(tree_path, list(overrides))  # a fresh tree each trial: behaviours keep state
+        origin = provenance(tree_path, tree, overrides, None)
+        if recording is not None:
+            attachment = RecordingAttachment(recording, {"seed": seed, **origin,
+                                                         **(labels if labels is not None else {"bench": "trials"})})
         result = run_trial(TrialOptions(tree=tree, seed=seed, attach=attachment, shared=shared,
                                         max_duration_s=max_duration_s))
-        summary = trial_summary(seed, tree_path, tree, result, recording)
+        summary = {**trial_summary(seed, tree_path, tree, result, recording), "weights": origin["weights"],
+                   "overrides": list(overrides)}
         return summary
     except Exception as exc:  # one trial's crash is that trial's failure record; the worker goes on
         return {"outcome": "failure", "seed": seed, "status": "crashed", "reason": f"{type(exc).__name__}: {exc}",
@@ -60,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--motion", default=None)
     parser.add_argument("--no-record", action="store_true")
     parser.add_argument("--max-duration", type=float, default=60.0)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE")
     args = parser.parse_args(argv)
     configure_logging("json", "warning")
 
@@ -75,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             if not line.strip():
                 continue
             seed = int(line)
-            summary = run_seed(seed, args.tree, args.out, shared, not args.no_record, args.max_duration)
+            summary = run_seed(seed, args.tree, args.out, shared, not args.no_record, args.max_duration,
+                               overrides=args.overrides)
             print(RESULT_PREFIX + json.dumps(summary), flush=True)
     finally:
         shared.close()

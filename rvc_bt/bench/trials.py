@@ -14,7 +14,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,9 +34,10 @@ TARGET = {"success": "≥ 99 %", "xy_error_um": "median ≤ 5, max ≤ 15", "con
 class _Worker:
     """One `trial_worker` process (its own simulator child); `run(seed)` sends a seed and waits for its line."""
 
-    def __init__(self, tree: Path, motion: str | None, out_dir: Path, record: bool, max_duration_s: float) -> None:
+    def __init__(self, tree: Path, motion: str | None, out_dir: Path, record: bool, max_duration_s: float,
+                 overrides: Sequence[str] = ()) -> None:
         argv = [sys.executable, "-m", "rvc_bt.bench.trial_worker", "--tree", str(tree), "--out", str(out_dir),
-                "--max-duration", str(max_duration_s)]
+                "--max-duration", str(max_duration_s), *(a for o in overrides for a in ("--set", o))]
         if motion:
             argv += ["--motion", motion]
         if not record:
@@ -135,7 +136,7 @@ def _serve(seeds: queue.Queue[int], done: queue.Queue[dict[str, Any]], make: Cal
 
 def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir: Path,
                  workers: int | None = None, record: bool = True, timeout_s: float = 600.0,
-                 progress: bool = True, max_duration_s: float = 60.0) -> dict[str, Any]:
+                 progress: bool = True, max_duration_s: float = 60.0, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """Run `trials` trials on seeds seed.. and summarize them (blocks).
 
     Args:
@@ -144,6 +145,7 @@ def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir
             the two alternate, so one worker keeps about one core busy.
         record: record each trial to `out_dir/trial_SEED.mcap`.
         timeout_s: wall-clock bound of one trial; a worker past it is stopped and replaced.
+        overrides: `--set NODE.PARAM=VALUE` texts for every trial (checked here, before any worker starts).
 
     Returns:
         docs/design.md's `bench trials` keys, plus `per_trial` (each run's summary) and `failures` (seeds).
@@ -152,6 +154,9 @@ def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir
         raise UsageError(f"bench trials: --trials must be >= 1, got {trials}")
     if not tree.is_file():
         raise UsageError(f"bench trials: tree {str(tree)!r} not found")
+    from rvc_bt.tree.load import load_tree
+
+    load_tree(tree, list(overrides))  # a bad tree or --set: TreeError (exit 2) before any worker starts
     out_dir.mkdir(parents=True, exist_ok=True)
     workers = max(1, min(workers or os.cpu_count() or 1, trials))
     started = time.monotonic()
@@ -162,7 +167,7 @@ def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir
     done: queue.Queue[dict[str, Any]] = queue.Queue()
 
     def make() -> _Worker:
-        return _Worker(tree, motion, out_dir, record, max_duration_s)
+        return _Worker(tree, motion, out_dir, record, max_duration_s, overrides)
 
     slots = [threading.Thread(target=_serve, args=(seeds, done, make, out_dir, timeout_s), daemon=True,
                               name=f"trials-slot-{i}") for i in range(workers)]
@@ -195,6 +200,7 @@ def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir
         "trials": trials,
         "seed": seed,
         "tree": str(tree),
+        "overrides": list(overrides),
         "motion": motion,
         "successes": successes,
         "success_rate": successes / trials,

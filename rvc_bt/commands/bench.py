@@ -39,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="trials: directory for every trial's JSON summary and recording")
     parser.add_argument("--workers", type=int, help="trials: parallel trials (default: the number of cores)")
     parser.add_argument("--no-record", action="store_true", help="trials: do not record each trial")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                        help="trials: override a node's parameter in every trial, as `rvc-bt run --set` (repeatable)")
 
 
 def _defaults_parser() -> argparse.ArgumentParser:
@@ -62,14 +64,14 @@ def _print_stat(name: str, stat: dict[str, Any], unit: str) -> None:
 _USES = {
     "mpc": ("procedures", "horizon"),
     "sim": ("duration", "repeat"),
-    "trials": ("trials", "tree", "motion", "out", "workers", "no_record"),
+    "trials": ("trials", "tree", "motion", "out", "workers", "no_record", "overrides"),
     "latency": ("trials", "tree"),
     "soak": ("trials", "tree"),
 }
 
 
 def _flag(dest: str) -> str:
-    return "--" + dest.replace("_", "-")
+    return "--set" if dest == "overrides" else "--" + dest.replace("_", "-")
 
 
 def _refuse_unused_flags(args: argparse.Namespace, defaults: argparse.Namespace) -> None:
@@ -163,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
 
         trials = DEFAULT_TRIALS if args.trials is None else args.trials
         summary = bench_trials(trials, args.seed, args.tree, args.motion, args.out, workers=args.workers,
-                               record=not args.no_record)
+                               record=not args.no_record, overrides=args.overrides)
         print(trials_table(summary))
         ok = trials_ok(summary)
     elif args.which == "soak":

@@ -59,12 +59,23 @@ def run(args: argparse.Namespace) -> int:
     summary = build_report(list(args.recordings), args.out)
     for row in summary["trials"]:
         print(_trial_line(row))
-    if "stats" in summary:
+    variants = summary.get("variants") or []
+    if len(variants) > 1:
+        for v in variants:
+            print(f"variant {v['variant']} ({v['stats']['trials']} trials, seeds {v['seeds']}):")
+            for key, _label, _unit in _NUMBERS:
+                print(_stats_line(key, v["stats"][key]))
+    elif "stats" in summary:
         for key, _label, _unit in _NUMBERS:
             print(_stats_line(key, summary["stats"][key]))
+    for note in summary.get("notes", []):
+        print(f"note: {note}")
     print("duration: from the first state to the end of the tree, as rvc-bt run reports it "
           "(the abort policy's time apart)")
     for path in summary["incomplete"]:
-        print(f"note: {path} was cut short (no footer); plotted up to its last flushed data")
+        print(f"note: {path} was cut short (no footer: still being written, or its run crashed); plotted up to "
+              f"its last flushed data, its duration left out of the statistics (only a lower bound)")
+    for path in summary.get("duplicates", []):
+        print(f"note: {path} is a recording already given (the same file or trial): counted once")
     print(f"wrote {len(summary['files'])} figures to {args.out}")
     return 0

@@ -11,7 +11,7 @@ from rvc_bt.commands._arg_checks import int_at_least, positive_finite, writable_
 from rvc_bt.commands.sim import parse_motion
 from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.errors import UsageError
-from rvc_bt.evaluation.trial_summary import trial_summary
+from rvc_bt.evaluation.trial_summary import provenance, trial_summary, weights_used
 from rvc_bt.executive import interrupt
 from rvc_bt.summary_file import write_summary
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments
@@ -57,16 +57,6 @@ def _fmt(value: Any, unit: str) -> str:
 def _yes_no(value: bool | None) -> str:
     """"yes" / "no"; "—" when nobody knows (no simulator truth, e.g. real devices)."""
     return "—" if value is None else ("yes" if value else "no")
-
-
-def _weights_used(tree: Any, weights: Path | None) -> str | None:
-    """The puncture weights the trial loaded (None when its tree runs no puncture detector)."""
-    from rvc_bt.executive.session import tree_needs
-    from rvc_bt.puncture.detector import default_weights_path
-
-    if not tree_needs(tree, "puncture_detector"):
-        return None
-    return str(weights if weights is not None else default_weights_path())
 
 
 def _goal(goal_px: Any) -> str:
@@ -144,9 +134,8 @@ def run(args: argparse.Namespace) -> int:
         from rvc_bt.recording.attach import RecordingAttachment
 
         recording.parent.mkdir(parents=True, exist_ok=True)
-        attachment = RecordingAttachment(recording, {"seed": seed, "tree": str(args.tree),
-                                                     "overrides": list(args.overrides),
-                                                     "params": tree.parameters()})
+        attachment = RecordingAttachment(recording, {"seed": seed, **provenance(args.tree, tree, args.overrides,
+                                                                                args.weights)})
         options.attach = attachment
     console = None
     if args.console is not None:
@@ -163,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         if attachment is not None:  # the simulator's own report of its seed, where one answered
             seed = attachment.seed
         summary = {**trial_summary(0 if seed is None else seed, args.tree, tree, result, recording), "seed": seed,
-                   "weights": _weights_used(tree, args.weights)}
+                   "weights": weights_used(tree, args.weights), "overrides": list(args.overrides)}
     finally:
         if attachment is not None:
             attachment.close(summary or None)

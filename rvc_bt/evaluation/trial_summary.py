@@ -6,8 +6,12 @@ tissue damage, a false puncture detection or no puncture at all make a failed pr
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rvc_bt.tree.load import LoadedTree
 
 
 def trial_summary(seed: int, tree_path: Path | str, tree: Any, result: Any,
@@ -65,3 +69,28 @@ def procedure_succeeded(tree_succeeded: bool, metrics: dict[str, Any], inserts: 
 def tree_inserts(tree: Any) -> bool:
     """Whether the loaded tree has an insertion (then a clean procedure needs a true puncture)."""
     return any(type(node).__name__ == "InsertUntilPuncture" for node in tree.nodes.values())
+
+
+def weights_used(tree: LoadedTree, weights: Path | None) -> str | None:
+    """The puncture weights a trial of `tree` loads (None when the tree runs no puncture detector)."""
+    from rvc_bt.executive.session import tree_needs
+    from rvc_bt.puncture.detector import default_weights_path
+
+    if not tree_needs(tree, "puncture_detector"):
+        return None
+    return str(weights if weights is not None else default_weights_path())
+
+
+def provenance(tree_path: Path, tree: LoadedTree, overrides: Sequence[str], weights: Path | None) -> dict[str, Any]:
+    """What reproducing a trial needs beside its seed: the tree file (path and SHA-256 of its bytes), the
+    `--set` overrides, every node's parameters as run, the weights and the rvc-bt version."""
+    import hashlib
+
+    import rvc_bt
+
+    try:
+        tree_sha = hashlib.sha256(Path(tree_path).read_bytes()).hexdigest()
+    except OSError:
+        tree_sha = None
+    return {"tree": str(tree_path), "tree_sha256": tree_sha, "overrides": list(overrides),
+            "params": tree.parameters(), "weights": weights_used(tree, weights), "rvc_bt_version": rvc_bt.__version__}

@@ -14,6 +14,7 @@ running skill, the abort policy's skill, or the gaps — before the first skill,
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -123,6 +124,10 @@ class TrialSeries:
     duration_s: float = 0.0  # first state to the end of the main tree (the run's duration)
     duration_source: Literal["run summary", "recording"] = "recording"
     abort_duration_s: float | None = None  # the abort policy's time, None when it did not run
+    variant: str = ""  # the protocol: tree file name and --set overrides, from /rvc/meta
+    seed: int | None = None
+    complete: bool = True  # False: cut short (no footer); its duration is only a lower bound
+    trial_id: str | None = None
 
     @property
     def z_m(self) -> Array:
@@ -296,7 +301,18 @@ def trial_series(rec: Recording, name: str | None = None) -> TrialSeries:
         ncc_score=col("ncc_score"), p_puncture=col("p_puncture"), metrics=metrics, t0_s=t0,
         nominal_z_m=nominal_z, ncc_gamma=_ncc_gamma(rec),
         puncture_threshold=_puncture_threshold(rec), phase_label=labels, duration_s=duration,
-        duration_source=duration_source, abort_duration_s=abort_duration)
+        duration_source=duration_source, abort_duration_s=abort_duration, variant=variant_of(meta),
+        seed=meta.get("seed") if isinstance(meta.get("seed"), int) else None, complete=rec.complete,
+        trial_id=meta.get("trial_id") if isinstance(meta.get("trial_id"), str) else None)
+
+
+def variant_of(meta: dict[str, Any]) -> str:
+    """The protocol a recording ran, as a label: its tree's file name and its `--set` overrides (trials of one
+    label are one variant: the comparison's statistics are per variant)."""
+    tree = meta.get("tree")
+    name = Path(str(tree)).name if tree else "unknown tree"
+    overrides = meta.get("overrides") or []
+    return name + "".join(f" --set {o}" for o in overrides if isinstance(o, str))
 
 
 # Events keyed by who saw them: the simulator's truth by type ("contact"), the executive's detections as
