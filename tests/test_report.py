@@ -51,24 +51,25 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return path, json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-@pytest.fixture(scope="module")
-def recorded_again(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same trial run again (another trial id, the same numbers: lockstep is deterministic)."""
-    path = tmp_path_factory.mktemp("rec2") / "again.mcap"
-    proc = subprocess.run([sys.executable, "-c", RECORD, "trees/cannulation.yaml", "5", str(path)], cwd=ROOT,
+def _record(factory: pytest.TempPathFactory, tree: str, seed: int, name: str) -> Path:
+    """Record one trial of `tree` on eye `seed` to a fresh folder (the RECORD script); its path."""
+    path = factory.mktemp("rec") / name
+    proc = subprocess.run([sys.executable, "-c", RECORD, tree, str(seed), str(path)], cwd=ROOT,
                           capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return path
+
+
+@pytest.fixture(scope="module")
+def recorded_again(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same trial run again (another trial id, the same numbers: lockstep is deterministic)."""
+    return _record(tmp_path_factory, "trees/cannulation.yaml", 5, "again.mcap")
 
 
 @pytest.fixture(scope="module")
 def navigated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Another protocol on the same eye: navigation only."""
-    path = tmp_path_factory.mktemp("rec3") / "nav5.mcap"
-    proc = subprocess.run([sys.executable, "-c", RECORD, "trees/navigate_only.yaml", "5", str(path)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return path
+    return _record(tmp_path_factory, "trees/navigate_only.yaml", 5, "nav5.mcap")
 
 
 def test_report_numbers_match_the_run_summary(recorded: tuple[Path, dict]) -> None:
