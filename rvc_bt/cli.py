@@ -17,6 +17,7 @@ from typing import Any
 from rvc_bt import __version__, commands
 from rvc_bt.errors import RvcError, UsageError
 from rvc_bt.log import configure_logging
+from rvc_bt.opencv_threads import limit_opencv_threads
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -78,6 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     configure_logging(args.log_format, args.log_level)
+    limit_opencv_threads()  # before any command loads OpenCV (rvc_bt.opencv_threads)
     try:
         return int(args._run(args))
     except UsageError as exc:

@@ -10,6 +10,7 @@ from rvc_bt.cli import take_negative_values
 from rvc_bt.commands.sim import DEFAULT_LISTEN, HELP, add_arguments, parse_motion
 from rvc_bt.errors import RvcError, UsageError
 from rvc_bt.log import configure_logging
+from rvc_bt.opencv_threads import limit_opencv_threads
 from rvc_bt.transport.session import TransportConfig
 
 
@@ -22,6 +23,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_arguments(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_format, args.log_level)
+    limit_opencv_threads()  # the renderer's many small OpenCV calls: a pool only spins
     try:
         from sim.motion import EyeMotion
         from sim.server import SimConfig, serve_forever

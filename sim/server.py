@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 import zenoh
 from numpy.typing import NDArray
@@ -289,6 +290,7 @@ class SimServer:
                 "frame_seq": rig.frame_seq, "rejected_commands": rig.robot.rejected_commands,
                 "ignored_commands": rig.ignored_commands,
                 "malformed": {name: sub.errors for name, sub in self._subscribers.items()},
+                "opencv_threads": int(cv2.getNumThreads()),  # 1 unless OPENCV_FOR_THREADS_NUM says (opencv_threads)
                 "motion": {"amplitude_m": rig.motion.amplitude_m, "frequency_hz": rig.motion.frequency_hz}}
 
     def _control(self, request: JsonMessage) -> JsonMessage:

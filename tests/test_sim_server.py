@@ -115,6 +115,7 @@ def test_serves_description_camera_info_and_scene(physics_sim: Sim) -> None:
     assert len(vein["centreline_m"]) == len(vein["radius_m"]) and vein["puncture_force_n"] > 0
     status = client.control("status")
     assert status["step"] == 0 and status["mode"] == "stopped" and status["seed"] == 3
+    assert status["opencv_threads"] == 1  # no spinning pool beside the renderer (rvc_bt.opencv_threads)
 
 
 def goal_stage_target(client: SimClient) -> tuple[float, float]:

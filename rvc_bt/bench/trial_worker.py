@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     """Serve seeds from stdin until EOF; exit 0."""
     from rvc_bt.devices.shared_sim import SharedSimulator
     from rvc_bt.log import configure_logging
+    from rvc_bt.opencv_threads import limit_opencv_threads
 
     parser = argparse.ArgumentParser(prog="python -m rvc_bt.bench.trial_worker", description=__doc__)
     parser.add_argument("--tree", type=Path, required=True)
@@ -70,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE")
     args = parser.parse_args(argv)
     configure_logging("json", "warning")
+    limit_opencv_threads()
 
     def _on_sigterm(_signum: int, _frame: object) -> None:
         raise SystemExit(143)  # unwinds through `finally`, which stops the simulator child
