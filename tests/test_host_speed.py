@@ -52,3 +52,14 @@ def test_a_shared_machine_is_named_only_above_the_thresholds() -> None:
     assert "21.7 ms before the runs and 32.0 ms after" in drift
     [steal] = shared_machine_notes(0.0, 0.12)
     assert "hypervisor took 12 %" in steal
+
+
+def test_a_second_busy_simulator_thread_is_named() -> None:
+    lockstep = {"tid": 11, "name": "python", "cpu_share": 0.86}
+    # measured on 2026-12-17 before OpenCV ran on one thread: its pool's worker at half a core
+    spinner = {"tid": 7, "name": "python", "cpu_share": 0.53}
+    [note] = shared_machine_notes(0.0, 0.0, None, [lockstep, spinner])
+    assert "a second simulator thread (python 7) kept 0.53 of a core busy" in note
+    assert shared_machine_notes(0.0, 0.0, None, [lockstep, {**spinner, "cpu_share": 0.05}]) == []
+    assert shared_machine_notes(0.0, 0.0, None, [lockstep]) == []
+    assert shared_machine_notes(0.0, 0.0, None, None) == []

@@ -9,6 +9,7 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator, Sequence
 
@@ -23,6 +24,8 @@ from rvc_bt.bench.sim_bench import (
     process_cpu_s,
     start_simulator,
     stop_simulator,
+    thread_cpu_s,
+    thread_shares,
 )
 from rvc_bt.errors import UsageError
 from rvc_bt.model.description import RobotDescription
@@ -353,6 +356,42 @@ def test_bench_sim_reports_the_median_factor_the_physics_only_factor_and_the_ver
     for when in ("before", "after"):
         reference = result["host_reference"][when]
         assert reference["python_loop_ms"] > 0 and reference["opencv_frame_pass_ms"] > 0
+    # Per thread, busiest first: the lockstep thread leads, and no thread shows more than the process used.
+    for r in result["runs"]:
+        threads = r["simulator_threads"]
+        shares = [t["cpu_share"] for t in threads]
+        assert threads and shares == sorted(shares, reverse=True) and shares[0] > 0.05
+        assert sum(shares) <= r["simulator_cpu_share"] + 0.05  # /proc ticks are 10 ms: rounding only
+    assert result["simulator_threads"] in [r["simulator_threads"] for r in result["runs"]]
+
+
+def test_thread_cpu_s_counts_each_thread_s_own_work() -> None:
+    spun, release = threading.Event(), threading.Event()
+
+    def spin() -> None:
+        deadline = time.thread_time() + 0.1  # 100 ms of this thread's CPU
+        while time.thread_time() < deadline:
+            pass
+        spun.set()
+        release.wait(5.0)
+
+    before = thread_cpu_s(os.getpid())
+    worker = threading.Thread(target=spin, name="spinner")
+    worker.start()
+    try:
+        assert spun.wait(5.0)
+        after = thread_cpu_s(os.getpid())
+    finally:
+        release.set()
+        worker.join()
+    assert before is not None and after is not None and worker.native_id in after
+    assert after[worker.native_id][1] - before.get(worker.native_id, ("", 0.0))[1] >= 0.07  # 10 ms ticks
+    shares = thread_shares(before, after, 0.1)
+    assert shares is not None and shares == sorted(shares, key=lambda t: -t["cpu_share"])
+    mine = next(t for t in shares if t["tid"] == worker.native_id)  # its OS name: Python 3.11 sets none
+    assert mine["cpu_share"] >= 0.7 and isinstance(mine["name"], str) and mine["name"]
+    assert thread_shares(None, after, 0.1) is None
+    assert thread_cpu_s(2 ** 22 + 12345) is None
 
 
 def test_process_cpu_s_counts_this_process_s_work_and_none_for_a_process_that_does_not_exist() -> None:

@@ -242,6 +242,7 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
         hold = [0.0] * 5
         frames_before = client.frame_count
         sim_cpu_before, own_cpu_before = process_cpu_s(proc.pid), time.process_time()
+        threads_before = thread_cpu_s(proc.pid)
         host_before = HostTicks.read()
         start = time.perf_counter()
         client.run_script(lambda seq: descent if seq < steps // 2 else hold, steps)
@@ -249,6 +250,7 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
             client.wait_frame_seq(int(client.truths[-1]["frame_seq"]), timeout_s=5.0)
         wall = time.perf_counter() - start
         sim_cpu_after, own_cpu_after = process_cpu_s(proc.pid), time.process_time()
+        threads = thread_shares(threads_before, thread_cpu_s(proc.pid), wall)
         host = host_shares(host_before, HostTicks.read(), _CLOCK_TICKS_PER_S, wall)
         frames = client.frame_count - frames_before
         sim_s = steps * CONTROL_PERIOD_S
@@ -261,11 +263,47 @@ def bench_sim(seed: int, duration_s: float, *, render: bool = True) -> dict[str,
                 "frames": frames, "sim_s": sim_s, "wall_s": wall, "seed": seed, "render": render,
                 "simulator_cpu_share": None if sim_cpu is None else sim_cpu / wall,
                 "client_cpu_share": client_share, "other_processes_cpu_share": others,
-                "host_steal_share": host["steal_share"], "host_busy_cores": busy}
+                "host_steal_share": host["steal_share"], "host_busy_cores": busy, "simulator_threads": threads}
     finally:
         if client is not None:
             client.close()
         stop_simulator(proc)
+
+
+def thread_cpu_s(pid: int) -> dict[int, tuple[str, float]] | None:
+    """CPU seconds (user + system) of each thread of process `pid` so far, by thread id, with the thread's
+    name; None where /proc has no such process. A thread that ends between listing and reading is left out."""
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    out: dict[int, tuple[str, float]] = {}
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat", encoding="utf-8", errors="replace") as fh:
+                text = fh.read()
+        except OSError:
+            continue
+        name = text[text.index("(") + 1:text.rindex(")")]
+        fields = text.rsplit(")", 1)[1].split()
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_PER_S)
+    return out
+
+
+THREAD_MIN_SHARE = 0.01  # threads below this share of a core are left out of `simulator_threads`
+
+
+def thread_shares(before: dict[int, tuple[str, float]] | None, after: dict[int, tuple[str, float]] | None,
+                  wall_s: float) -> list[dict[str, Any]] | None:
+    """The cores each thread kept busy between two `thread_cpu_s` readings, busiest first (threads above
+    THREAD_MIN_SHARE): which thread a factor waits for (the lockstep thread is the critical path), and
+    what else burns CPU beside it (a spinning thread pool). None when either reading is missing."""
+    if before is None or after is None or wall_s <= 0.0:
+        return None
+    busy = sorted(((cpu - before.get(tid, (name, 0.0))[1]) / wall_s, tid, name)
+                  for tid, (name, cpu) in after.items())
+    return [{"tid": tid, "name": name, "cpu_share": share} for share, tid, name in reversed(busy)
+            if share >= THREAD_MIN_SHARE]
 
 
 def process_cpu_s(pid: int) -> float | None:
@@ -307,6 +345,7 @@ def bench_sim_runs(seed: int, duration_s: float, repeats: int = 3) -> dict[str, 
             "steps": runs[0]["steps"], "frames": runs[0]["frames"], "sim_s": runs[0]["sim_s"], "seed": seed,
             "repeats": repeats, "runs": runs, "physics_only_run": physics,
             "simulator_cpu_share": _median_or_none(r["simulator_cpu_share"] for r in runs),
+            "simulator_threads": _median_run(runs)["simulator_threads"],
             "client_cpu_share": statistics.median(r["client_cpu_share"] for r in runs),
             "host_steal_share": _median_or_none(r["host_steal_share"] for r in runs),
             "host_busy_cores": _median_or_none(r["host_busy_cores"] for r in runs),
@@ -319,14 +358,23 @@ STEAL_NOTE_SHARE = 0.05  # hypervisor steal above this share of CPU time: the sa
 
 
 HOST_DRIFT_NOTE = 0.2  # the host reference's Python loop this much slower or faster after the runs
+SECOND_THREAD_NOTE_CORES = 0.2  # a simulator thread beside the busiest one above this: something spins
 
 
 def shared_machine_notes(other_cores: float | None, steal_share: float | None,
-                         loop_ms: tuple[float, float] | None = None) -> list[str]:
+                         loop_ms: tuple[float, float] | None = None,
+                         threads: Sequence[dict[str, Any]] | None = None) -> list[str]:
     """What to tell the reader when the runs shared the machine (with other processes, or the VM's host), or
     when the host itself ran at another speed after the runs than before (`loop_ms`: the host reference's
-    Python loop before and after; a VM's host can slow it by half with no steal to show for it)."""
+    Python loop before and after; a VM's host can slow it by half with no steal to show for it), or when a
+    simulator thread besides the lockstep one kept a core busy (`threads`: `simulator_threads`; OpenCV's
+    pool spun like that until session 13)."""
     notes = []
+    if threads and len(threads) > 1 and threads[1]["cpu_share"] > SECOND_THREAD_NOTE_CORES:
+        second = threads[1]
+        notes.append(f"a second simulator thread ({second['name']} {second['tid']}) kept "
+                     f"{second['cpu_share']:.2f} of a core busy beside the lockstep thread: a thread pool "
+                     f"spinning? (docs/sim.md, \"OpenCV on one thread\")")
     if other_cores is not None and other_cores > OTHERS_NOTE_CORES:
         notes.append(f"other processes kept {other_cores:.2f} of a core busy during the runs: this factor "
                      f"measures a shared machine (run it with nothing else running to measure the simulator)")
@@ -337,6 +385,12 @@ def shared_machine_notes(other_cores: float | None, steal_share: float | None,
         notes.append(f"the host ran the same Python loop in {before:.1f} ms before the runs and {after:.1f} ms "
                      f"after: its speed changed while measuring (compare factors only at like host references)")
     return notes
+
+
+def _median_run(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The run whose realtime factor is the median (the lower middle one for an even count)."""
+    ordered = sorted(runs, key=lambda r: r["realtime_factor"])
+    return ordered[(len(ordered) - 1) // 2]
 
 
 def _median_or_none(values: Iterable[float | None]) -> float | None:

@@ -150,13 +150,17 @@ def run(args: argparse.Namespace) -> int:
               f"bench client {summary['client_cpu_share']:.2f}, "
               f"other processes {'n/a' if others is None else f'{others:.2f}'}, of {os.cpu_count()}; "
               f"hypervisor steal {'n/a' if steal is None else f'{100 * steal:.1f} %'} of CPU time")
+        threads = summary["simulator_threads"]
+        if threads:  # the median run's: the lockstep thread first, then whatever else kept a core busy
+            print("  simulator threads  " + ", ".join(f"{t['cpu_share']:.2f} ({t['name']} {t['tid']})"
+                                                    for t in threads[:4]) + " cores (median run, busiest first)")
         host = summary["host_reference"]
         print("  host reference     " + "; ".join(
             f"{when}: Python loop {ref['python_loop_ms']:.1f} ms, OpenCV frame pass "
             f"{ref['opencv_frame_pass_ms']:.3f} ms" for when, ref in host.items())
             + " (lower is faster; compare between runs and hosts)")
         loops = (host["before"]["python_loop_ms"], host["after"]["python_loop_ms"])
-        summary["notes"] = shared_machine_notes(others, steal, loops)  # in the JSON as well
+        summary["notes"] = shared_machine_notes(others, steal, loops, threads)  # in the JSON as well
         for line in summary["notes"]:
             print(f"  note: {line}")
         ok = True  # a measurement: the verdict is printed and in the JSON (a busy host swings it)
