@@ -284,9 +284,7 @@ def thread_cpu_s(pid: int) -> dict[int, tuple[str, float]] | None:
                 text = fh.read()
         except OSError:
             continue
-        name = text[text.index("(") + 1:text.rindex(")")]
-        fields = text.rsplit(")", 1)[1].split()
-        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_PER_S)
+        out[int(tid)] = (text[text.index("(") + 1:text.rindex(")")], _stat_cpu_s(text))
     return out
 
 
@@ -310,11 +308,16 @@ def process_cpu_s(pid: int) -> float | None:
     """CPU seconds (user + system, all threads) process `pid` has used so far; None where /proc has no such
     entry (not Linux, or the process is gone)."""
     try:
-        with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
-            fields = fh.read().rsplit(")", 1)[1].split()  # after "pid (comm)": state is field 3
+        with open(f"/proc/{pid}/stat", encoding="utf-8", errors="replace") as fh:
+            return _stat_cpu_s(fh.read())
     except OSError:
         return None
-    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_PER_S  # utime, stime (fields 14, 15)
+
+
+def _stat_cpu_s(stat: str) -> float:
+    """utime + stime (fields 14, 15) of a /proc stat line, in seconds."""
+    fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": state is field 3
+    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_PER_S
 
 
 _CLOCK_TICKS_PER_S = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
