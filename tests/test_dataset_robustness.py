@@ -105,7 +105,8 @@ def test_a_file_size_limit_keeps_the_old_dataset(made: Path, tmp_path: Path) -> 
     assert _contents(out) == before
 
 
-def _refused(path: Path, *words: str) -> str:
+def assert_refused(path: Path, *words: str) -> str:
+    """Assert that loading `path` raises UsageError whose message holds every one of `words`; the message."""
     with pytest.raises(UsageError) as e:
         load_puncture_dataset(path)
     message = str(e.value)
@@ -118,7 +119,7 @@ def test_a_truncated_archive_is_refused_naming_it_and_how_to_regenerate(made: Pa
     bad = _copy(made, tmp_path / "bad")
     data = (made / "clips.npz").read_bytes()
     (bad / "clips.npz").write_bytes(data[: len(data) // 2])  # `head -c N clips.npz`
-    _refused(bad, str(bad / "clips.npz"), "truncated or corrupt",
+    assert_refused(bad, str(bad / "clips.npz"), "truncated or corrupt",
              f"rvc-bt dataset puncture --out {bad} --seed 3 --clips 1")
 
 
@@ -129,7 +130,7 @@ def test_a_damaged_archive_is_refused_naming_it(made: Path, tmp_path: Path, wher
     offset = int(where) if where < 0 else 64 + int(where * (len(data) - 64))
     data[offset] ^= 0xFF
     (bad / "clips.npz").write_bytes(bytes(data))
-    _refused(bad, str(bad / "clips.npz"), "rvc-bt dataset puncture")
+    assert_refused(bad, str(bad / "clips.npz"), "rvc-bt dataset puncture")
 
 
 def test_an_archive_without_a_needed_array_is_refused(made: Path, tmp_path: Path) -> None:
@@ -140,25 +141,25 @@ def test_an_archive_without_a_needed_array_is_refused(made: Path, tmp_path: Path
     manifest = json.loads((made / "manifest.json").read_text())
     manifest["sha256"] = arrays_digest(arrays)  # consistent with the file: only the array is missing
     (bad / "manifest.json").write_text(json.dumps(manifest))
-    _refused(bad, str(bad / "clips.npz"), "crops")
+    assert_refused(bad, str(bad / "clips.npz"), "crops")
 
 
 def test_a_single_array_file_and_a_manifest_that_is_not_an_object_are_refused(made: Path, tmp_path: Path) -> None:
     bad = _copy(made, tmp_path / "bad")
     with open(bad / "clips.npz", "wb") as fh:
         np.save(fh, np.zeros(3))
-    _refused(bad, str(bad / "clips.npz"), "single array")
+    assert_refused(bad, str(bad / "clips.npz"), "single array")
     bad2 = _copy(made, tmp_path / "bad2")
     (bad2 / "manifest.json").write_text("[1, 2]")
-    _refused(bad2, str(bad2 / "manifest.json"), "JSON object")
+    assert_refused(bad2, str(bad2 / "manifest.json"), "JSON object")
     (bad2 / "manifest.json").write_text('{"seed": 3,')  # cut short
-    _refused(bad2, str(bad2 / "manifest.json"), "truncated or corrupt")
+    assert_refused(bad2, str(bad2 / "manifest.json"), "truncated or corrupt")
 
 
 def test_a_file_or_a_missing_folder_as_the_dataset_is_named_as_such(made: Path, tmp_path: Path) -> None:
-    message = _refused(made / "clips.npz", "is a file, not a dataset folder")
+    message = assert_refused(made / "clips.npz", "is a file, not a dataset folder")
     assert "is missing" not in message
-    message = _refused(tmp_path / "nowhere", str(tmp_path / "nowhere"), "no such folder")
+    message = assert_refused(tmp_path / "nowhere", str(tmp_path / "nowhere"), "no such folder")
     assert "is missing" not in message
 
 
