@@ -82,6 +82,23 @@ def ensure_log_taps() -> None:
         structlog.configure(processors=processors)
 
 
+RECORD_MIN_LEVEL = logging.INFO  # a recording keeps lines from here up whatever the terminal shows
+
+
+def _print_filter(print_level: int) -> structlog.typing.Processor:
+    """The processor after the taps that drops lines below the terminal's level: the level filter of
+    the loggers themselves lets through what a recording keeps (RECORD_MIN_LEVEL and up)."""
+    names = logging.getLevelNamesMapping()
+
+    def drop_below(_logger: Any, _method_name: str, event_dict: structlog.typing.EventDict
+                   ) -> structlog.typing.EventDict:
+        if names.get(str(event_dict.get("level", "info")).upper(), logging.INFO) < print_level:
+            raise structlog.DropEvent
+        return event_dict
+
+    return drop_below
+
+
 class _StderrNow:
     """Writes to whatever `sys.stderr` is at the moment of the write: loggers are lazy and long-lived, and
     a stream captured when logging was configured (a test's, a redirected one) may be closed since."""
@@ -97,8 +114,12 @@ _STDERR_NOW = _StderrNow()
 
 
 def configure_logging(log_format: LogFormat = "auto", level: str = "info") -> None:
-    """Install the processors and renderer; safe to call again (the last call wins)."""
+    """Install the processors and renderer; safe to call again (the last call wins).
+
+    `level` is what the terminal shows; the log taps (a recording's LogCapture) see info lines and up
+    even below it, so `--log-level warning` quiets the terminal, not the trial's recording."""
     global _configured
+    print_level = logging.getLevelNamesMapping()[level.upper()]
     use_console = sys.stderr.isatty() if log_format == "auto" else log_format == "console"
     renderer: structlog.typing.Processor = (
         structlog.dev.ConsoleRenderer(colors=sys.stderr.isatty())
@@ -113,9 +134,10 @@ def configure_logging(log_format: LogFormat = "auto", level: str = "info") -> No
             structlog.processors.StackInfoRenderer(),
             structlog.processors.format_exc_info,
             forward_to_taps,  # before the renderer: taps see the event dict, not the rendered text
+            _print_filter(print_level),
             renderer,
         ],
-        wrapper_class=structlog.make_filtering_bound_logger(logging.getLevelNamesMapping()[level.upper()]),
+        wrapper_class=structlog.make_filtering_bound_logger(min(print_level, RECORD_MIN_LEVEL)),
         logger_factory=structlog.PrintLoggerFactory(file=_STDERR_NOW),  # type: ignore[arg-type]
         cache_logger_on_first_use=False,
     )

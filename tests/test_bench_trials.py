@@ -35,6 +35,8 @@ def test_two_trial_bench_writes_every_trial_and_the_design_keys(tmp_path: Path) 
         assert t["overrides"] == ["navigate.speed_mm_s=0.5"] and t["weights"] is None  # no CNN in this tree
         recording = read_recording(Path(t["recording"]))
         assert recording.count("/rvc/robot/state") > 0
+        # the worker prints warnings only, yet the trial's info lines are recorded as `rvc-bt run` records them
+        assert any(line["message"].startswith("run_finished") for line in recording.series("/rvc/log"))
         meta = recording.meta
         assert meta["overrides"] == ["navigate.speed_mm_s=0.5"] and meta["rvc_bt_version"]
         assert meta["params"]["navigate"]["speed_mm_s"] == 0.5 and len(meta["tree_sha256"]) == 64

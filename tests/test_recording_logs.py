@@ -164,7 +164,8 @@ def test_a_capture_still_sees_loggers_after_structlog_was_reconfigured_by_hand(s
 def test_the_tap_leaves_the_line_as_the_renderer_gets_it(structlog_config: None) -> None:
     configure_logging("json")
     chain = structlog.get_config()["processors"]
-    assert chain[-2] is forward_to_taps and isinstance(chain[-1], structlog.processors.JSONRenderer)
+    # the taps, then the terminal's level filter (recordings keep info lines below it), then the renderer
+    assert chain[-3] is forward_to_taps and isinstance(chain[-1], structlog.processors.JSONRenderer)
     event = {"event": "x", "level": "info", "component": "c", "n": 1}
     capture = LogCapture(lambda *_: None)
     try:
@@ -198,3 +199,36 @@ def test_the_cli_s_log_flags_apply_to_loggers_made_at_import_time(structlog_conf
     runner._log.info("json_now")
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert json.loads(line)["event"] == "json_now"
+
+
+def test_a_recording_keeps_info_lines_when_the_terminal_shows_warnings_only(
+        structlog_config: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--log-level warning` (and the bench's trial workers) quiets the terminal, not the recording: the
+    trial's info lines (goal, contact, puncture ...) are what a researcher replays."""
+    configure_logging("json", "warning")
+    path = tmp_path / "quiet.mcap"
+    rec = _recorder(path)
+    try:
+        runner._log.info("info_line", tick=3)
+        runner._log.debug("debug_line")
+        runner._log.warning("warning_line")
+    finally:
+        rec.close()
+    err = capsys.readouterr().err
+    assert "info_line" not in err and "debug_line" not in err and "warning_line" in err
+    messages = _messages(path)
+    assert "info_line tick=3" in messages and "warning_line" in messages
+    assert not any(m.startswith("debug_line") for m in messages)  # below info: neither printed nor recorded
+
+
+def test_debug_lines_reach_the_recording_when_the_terminal_shows_them(
+        structlog_config: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    configure_logging("json", "debug")
+    path = tmp_path / "verbose.mcap"
+    rec = _recorder(path)
+    try:
+        runner._log.debug("debug_line")
+    finally:
+        rec.close()
+    assert "debug_line" in capsys.readouterr().err
+    assert "debug_line" in _messages(path)
