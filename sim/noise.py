@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from rvc_bt.errors import UsageError
 from sim.scene import FundusAppearance
 
 BANK_SIZE = 4  # x 32 x 32 shifts: 4096 distinct noise frames
@@ -61,11 +62,24 @@ class NoiseBank:
         dx = (r >> 16) % SHIFT_RANGE_PX
         return self.offset_noise[k, dy:dy + height_px, dx:dx + width_px]
 
-    def expose(self, lit: NDArray[np.uint8], gain: float, frame_index: int) -> NDArray[np.uint8]:
-        """The sensor's output for a lit image: saturate(round(lit × gain + noise)), one OpenCV pass."""
+    def expose(self, lit: NDArray[np.uint8], gain: float, frame_index: int,
+               out: NDArray[np.uint8] | None = None) -> NDArray[np.uint8]:
+        """The sensor's output for a lit image: saturate(round(lit × gain + noise)), one OpenCV pass.
+
+        `out` (the lit image's shape, uint8, C-contiguous) receives it in place, e.g. a frame's payload
+        buffer (`FramePayload`), and is returned; None returns a new image."""
         h, w = lit.shape[:2]
-        out = cv2.addWeighted(lit, gain, self.frame_noise(frame_index, h, w), 1.0, -float(NOISE_OFFSET))
-        return np.asarray(out, np.uint8)
+        noise = self.frame_noise(frame_index, h, w)
+        if out is None:
+            return np.asarray(cv2.addWeighted(lit, gain, noise, 1.0, -float(NOISE_OFFSET)), np.uint8)
+        if out.shape != lit.shape or out.dtype != np.uint8 or not out.flags.c_contiguous \
+                or not out.flags.writeable:
+            raise UsageError(f"expose: out must be a writable C-contiguous uint8 image of shape {lit.shape}, "
+                             f"got {out.dtype} {out.shape}")
+        written = cv2.addWeighted(lit, gain, noise, 1.0, -float(NOISE_OFFSET), dst=out)
+        if written is not out:  # OpenCV reallocated rather than wrote in place: never silently
+            raise UsageError("expose: OpenCV did not write into out")
+        return out
 
 
 def illumination_gain(look: FundusAppearance, frame_index: int) -> float:

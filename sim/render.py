@@ -222,8 +222,10 @@ class MicroscopeRenderer:
         return canvas
 
     def render(self, needle: NeedleRenderState, frame_index: int,
-               retina_offset_m: NDArray[np.float64] | None = None) -> NDArray[np.uint8]:
-        """Render one (H, W, 3) uint8 BGR frame of the needle over the (offset) retina."""
+               retina_offset_m: NDArray[np.float64] | None = None,
+               out: NDArray[np.uint8] | None = None) -> NDArray[np.uint8]:
+        """Render one (H, W, 3) uint8 BGR frame of the needle over the (offset) retina; into `out` (a
+        writable C-contiguous image of that shape, e.g. a frame's payload buffer) when given."""
         offset = self._check_offset(retina_offset_m)
         _check_needle(needle)
         key = _scene_key(needle, offset)
@@ -241,7 +243,7 @@ class MicroscopeRenderer:
             if needle_layer is not None:
                 self._composite(scene, *needle_layer, over=True)
             self._scene_key, self._scene_frame = key, scene
-        return self._noise.expose(scene, illumination_gain(self.scene.appearance, frame_index), frame_index)
+        return self._noise.expose(scene, illumination_gain(self.scene.appearance, frame_index), frame_index, out)
 
     # --- helpers ----------------------------------------------------------------------------------------
 

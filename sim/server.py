@@ -26,6 +26,7 @@ from rvc_bt.errors import UsageError
 from rvc_bt.log import get_logger
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, serve, serve_requests
 from rvc_bt.transport.codec import CameraInfo, EStop, Frame, JsonMessage, RobotCommand, RobotState
+from rvc_bt.transport.frame_payload import FramePayload
 from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, open_session
 from sim.clock import CONTROL_PERIOD_S, FRAME_RATE_HZ, LockstepClock, RealtimeClock
@@ -49,12 +50,19 @@ class StepOutput:
     frame: Frame | None
     truth: JsonMessage
     state: RobotState
+    frame_payload: bytearray | None = None  # the frame's wire payload, drawn in place (SimRig frame_payloads)
 
 
 class SimRig:
-    """Scene + robot + tissue + renderer + eye motion for one seed; deterministic for seed and commands."""
+    """Scene + robot + tissue + renderer + eye motion for one seed; deterministic for seed and commands.
 
-    def __init__(self, seed: int, motion: EyeMotion | None = None, render: bool = True) -> None:
+    `frame_payloads` (the server's rig): frames are drawn straight into two alternating wire payloads
+    (`FramePayload`, by frame seq parity), so publishing one copies no image; a frame's image is then a
+    live view that frame seq + 2 overwrites: publish it (or copy it) before rendering two frames more.
+    """
+
+    def __init__(self, seed: int, motion: EyeMotion | None = None, render: bool = True,
+                 frame_payloads: bool = False) -> None:
         self.seed = int(seed)
         self.motion = motion or EyeMotion()
         self.scene: EyeScene = make_scene(self.seed)
@@ -65,6 +73,10 @@ class SimRig:
         if render:  # imported here so a physics-only rig (render=False) skips the renderer entirely
             from sim.render import MicroscopeRenderer
             self.renderer = MicroscopeRenderer(self.scene)
+        self._payloads: tuple[FramePayload, FramePayload] | None = None
+        if render and frame_payloads:
+            cam = self.camera
+            self._payloads = (FramePayload(cam.width_px, cam.height_px), FramePayload(cam.width_px, cam.height_px))
         self.metrics = TruthMetrics()
         self.step_index = 0
         self.frame_seq = -1
@@ -99,14 +111,18 @@ class SimRig:
         needle = self.robot.needle()
         physics = self._physics
         self.frame_seq += 1
+        cam = self.camera
+        slot = self._payloads[self.frame_seq % 2] if self._payloads is not None else None
+        out = slot.start(self.frame_seq, float(stamp_s), cam.px_per_mm) if slot is not None else None
         image = self.renderer.render(
             NeedleRenderState(holder_m=needle.holder_m, elbow_m=needle.elbow_m, tip_m=self._tip_m,
                               shaft_radius_m=SHAFT_RADIUS_M, tip_radius_m=TIP_RADIUS_M,
                               tip_in_lumen=physics.tip_in_lumen, indentation=physics.indentation,
                               tip_length_m=float(np.linalg.norm(needle.tip_m - needle.elbow_m)),
                               bow_side=physics.bow_side),
-            self.frame_seq, retina_offset_m=self._offset_m if self.motion.enabled else None)
-        cam = self.camera
+            self.frame_seq, retina_offset_m=self._offset_m if self.motion.enabled else None, out=out)
+        if slot is not None:
+            return slot.frame()
         return Frame(seq=self.frame_seq, stamp_s=float(stamp_s), width=cam.width_px, height=cam.height_px,
                      encoding="bgr8", px_per_mm=cam.px_per_mm, image=image)
 
@@ -122,7 +138,8 @@ class SimRig:
     def initial(self, stamp_s: float) -> StepOutput:
         """Outputs of step 0 (before any command): frame 0, truth and state 0."""
         frame = self.render_frame(stamp_s, 0.0)
-        return StepOutput(frame=frame, truth=self.truth(stamp_s), state=self.state(stamp_s))
+        return StepOutput(frame=frame, truth=self.truth(stamp_s), state=self.state(stamp_s),
+                          frame_payload=self._payload_of(frame))
 
     def step(self, now_s: float, next_stamp_s: float, frame_due: bool) -> StepOutput:
         """Integrate one control period from `now_s`; outputs stamped `next_stamp_s` (the step's end)."""
@@ -133,7 +150,15 @@ class SimRig:
         needle = self.robot.needle()
         self.metrics.update(needle.tip_m - self._offset_m, self._physics, next_stamp_s, needle.rcm_error_m)
         frame = self.render_frame(next_stamp_s, t_sim) if frame_due else None
-        return StepOutput(frame=frame, truth=self.truth(next_stamp_s), state=self.state(next_stamp_s))
+        return StepOutput(frame=frame, truth=self.truth(next_stamp_s), state=self.state(next_stamp_s),
+                          frame_payload=self._payload_of(frame))
+
+    def _payload_of(self, frame: Frame | None) -> bytearray | None:
+        """The wire payload `frame` was drawn into, or None (no frame, or frames are not drawn in place)."""
+        if frame is None or self._payloads is None:
+            return None
+        slot = self._payloads[frame.seq % 2]
+        return slot.payload if frame.image is slot.image else None
 
     def clone(self) -> SimRig:
         """A copy to step without touching this rig: its mutable state (robot, tissue, metrics, counters,
@@ -199,7 +224,7 @@ class SimServer:
         # Guards the rig, the clock and the publishers between the Zenoh callback threads and the main
         # thread; held while publishing so a step's truth, state and frame go out together, in that order.
         self._lock = threading.Lock()
-        self.rig = SimRig(config.seed, config.motion, config.render)
+        self.rig = SimRig(config.seed, config.motion, config.render, frame_payloads=True)
         self._stop = threading.Event()
         self._serving = False  # set (under the lock) once step 0 is out; cleared before closing
         self.session: zenoh.Session | None = None
@@ -256,7 +281,8 @@ class SimServer:
             stepped.robot.submit_late(command, rig.robot.clock_s)
             self.clock.advance()
             self.rig = stepped
-            out = StepOutput(frame=early.frame, truth=early.truth, state=stepped.state(early.state.stamp_s))
+            out = StepOutput(frame=early.frame, truth=early.truth, state=stepped.state(early.state.stamp_s),
+                             frame_payload=early.frame_payload)
         self._publish(out)
         self._step_ahead()
 
@@ -308,7 +334,7 @@ class SimServer:
             seed = request.data.get("seed", self.rig.seed)
             if not isinstance(seed, int) or isinstance(seed, bool):
                 raise UsageError(f"sim_control reset: 'seed' must be an integer, got {seed!r}")
-            rig = SimRig(seed, self.config.motion, self.config.render)  # ~0.3 s: built outside the lock
+            rig = SimRig(seed, self.config.motion, self.config.render, frame_payloads=True)  # ~0.3 s: unlocked
             with self._lock:
                 if not self._serving:
                     raise UsageError("sim_control reset: the simulator is shutting down")
@@ -330,15 +356,23 @@ class SimServer:
         the frame first, as a camera's frame is already there when a real-time executive ticks on the
         state and takes the latest frame. Caller holds `_lock`."""
         if self.config.realtime and out.frame is not None:
-            self._pub_frame.put(out.frame)
-            self._last_frame = out.frame
+            self._put_frame(out)
         self._pub_truth.put(out.truth)
         self._pub_state.put(out.state)
         self._last_state = out.state
         if not self.config.realtime and out.frame is not None:
-            self._pub_frame.put(out.frame)
-            self._last_frame = out.frame
+            self._put_frame(out)
         self._last_publish_s = time.monotonic()
+
+    def _put_frame(self, out: StepOutput) -> None:
+        """Put a step's frame: its payload as drawn when the rig drew it in place (no copy), else encoded.
+        It stays the frame repeated while idle: the rig overwrites its payload only two frames later."""
+        assert out.frame is not None
+        if out.frame_payload is not None:
+            self._pub_frame.put_raw(out.frame_payload)
+        else:
+            self._pub_frame.put(out.frame)
+        self._last_frame = out.frame
 
     def _open(self) -> None:
         self.session = session = open_session(self.config.transport)

@@ -30,7 +30,7 @@ from rvc_bt.bench.sim_bench import (
 from rvc_bt.errors import UsageError
 from rvc_bt.model.description import RobotDescription
 from rvc_bt.transport.bus import query
-from rvc_bt.transport.codec import CameraInfo, EStop, JsonMessage, RobotCommand, RobotState, encode
+from rvc_bt.transport.codec import CameraInfo, EStop, Frame, JsonMessage, RobotCommand, RobotState, decode, encode
 from sim.server import SimConfig, SimServer
 
 DT = 1.0 / 60.0
@@ -430,9 +430,17 @@ class _Recorder:
 
     def __init__(self, log: list[tuple[str, str]], key: str) -> None:
         self.log, self.key = log, key
+        self.raw_sizes: list[int] = []  # the length of each payload put as it was
 
     def put(self, message: object) -> None:
         self.log.append((self.key, hashlib.sha256(encode(message)).hexdigest()))
+
+    def put_raw(self, payload: bytearray) -> None:
+        """A frame drawn into its payload: logged as what it decodes to, encoded (as `put` logs a frame)."""
+        frame = decode(bytes(payload), Frame)
+        assert isinstance(frame, Frame), frame
+        self.raw_sizes.append(len(payload))
+        self.put(frame)
 
 
 class OfflineServer(SimServer):
@@ -630,3 +638,54 @@ def test_after_an_estop_reset_the_state_says_stopped(pipeline: bool) -> None:
     assert server.state().mode == "estopped"
     server._on_input(EStop(engaged=False, source="test", stamp_s=0.0))
     assert server.state().mode == "stopped" and server.control("status")["mode"] == "stopped"
+
+
+def test_frames_drawn_into_their_payloads_are_the_frames_drawn_alone() -> None:
+    """The server's rig draws each frame into one of two payload buffers (`frame_payloads`): every payload
+    decodes to the frame a plain rig draws for the same commands, and the frame before stays intact while
+    the next is drawn (what the idle re-publish sends)."""
+    from sim.clock import LockstepClock
+    from sim.motion import EyeMotion
+    from sim.server import SimRig
+
+    for motion in (None, EyeMotion(60e-6, 0.3)):
+        plain, drawn_in = SimRig(3, motion), SimRig(3, motion, frame_payloads=True)
+        clocks = (LockstepClock(), LockstepClock())
+        first = drawn_in.initial(0.0)
+        assert first.frame_payload is not None and decode(bytes(first.frame_payload), Frame) == \
+            plain.initial(0.0).frame
+        previous: tuple[Frame, bytes] | None = None
+        frames = 0
+        for k in range(40):
+            dq = (1e-3, -0.5e-3, -0.4e-3, 0.0, 0.0)  # moving: every frame is drawn anew
+            outs = []
+            for rig, clock in zip((plain, drawn_in), clocks, strict=True):
+                rig.robot.submit(RobotCommand(seq=k, stamp_s=k * DT, deadline_s=(k + 3) * DT, dq=dq, sender="t"))
+                now = clock.now_s()
+                clock.advance()
+                outs.append(rig.step(now, clock.now_s(), clock.frame_due()))
+            want, got = outs
+            assert got.truth == want.truth and got.state == want.state
+            if want.frame is None:
+                assert got.frame is None and got.frame_payload is None
+                continue
+            frames += 1
+            assert got.frame_payload is not None and want.frame_payload is None
+            assert decode(bytes(got.frame_payload), Frame) == want.frame == got.frame
+            if previous is not None:  # drawing this frame left the previous one's buffer alone
+                assert encode(previous[0]) == previous[1]
+            previous = (got.frame, encode(want.frame))
+        assert frames == 20
+
+
+def test_the_server_puts_each_frame_from_its_payload() -> None:
+    """No frame is encoded (copied) on the way out: the lockstep server puts the payload it drew into."""
+    server = OfflineServer(SimConfig(seed=3))
+    server._open()
+    server._start_serving()
+    for k in range(10):
+        server._on_input(RobotCommand(seq=k, stamp_s=k * DT, deadline_s=1.0, dq=DOWN, sender="sim-client"))
+    frames = [entry for entry in server.log if entry[0] == "frame"]
+    recorder = server._pub_frame
+    assert isinstance(recorder, _Recorder)
+    assert len(frames) == 6 and recorder.raw_sizes == [256 + 640 * 480 * 3] * 6  # frames 0..5, all as drawn

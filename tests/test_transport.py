@@ -22,6 +22,7 @@ from rvc_bt.errors import DeviceError, UsageError
 from rvc_bt.model.description import RobotDescription
 from rvc_bt.transport.bus import TypedPublisher, TypedSubscriber, query, serve
 from rvc_bt.transport.codec import CameraInfo, EStop, Frame, JsonMessage, RobotState
+from rvc_bt.transport.frame_payload import FramePayload
 from rvc_bt.transport.keys import Keys
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments, open_session, validate_endpoint
 
@@ -181,6 +182,29 @@ def test_garbage_is_counted_and_good_messages_keep_coming(pair: tuple[zenoh.Sess
         assert wait_until(lambda: sub.errors == 4, 2.0), f"errors={sub.errors}"
         assert sub.received == 2
         assert sub.last_error is not None and "EStop" in str(sub.last_error)
+
+
+def test_put_raw_sends_a_buffer_as_it_was_when_put_so_it_may_be_reused_at_once(
+        pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """The simulator draws each frame into a reused payload buffer (`FramePayload`): Zenoh must have
+    copied it when put returns, or a frame overwritten right after its put would arrive changed."""
+    a, b = pair
+    key = Keys().frame
+    seen: dict[int, tuple[int, int]] = {}
+
+    def keep(frame: Frame) -> None:
+        seen[frame.seq] = (int(frame.image.min()), int(frame.image.max()))
+
+    with TypedSubscriber(b, key, Frame, on_message=keep) as sub, TypedPublisher(a, key) as pub:
+        time.sleep(0.2)
+        slot = FramePayload(640, 480)
+        for seq in range(5):
+            slot.start(seq, seq / 30, 136.33)[...] = 10 + seq
+            pub.put_raw(slot.payload)
+            slot.image[...] = 255  # scribbled over at once, as the next frame would
+        assert wait_until(lambda: len(seen) == 5, 5.0), f"received={sub.received}"
+        assert seen == {seq: (10 + seq, 10 + seq) for seq in range(5)}
+        assert pub.published == 5 and sub.errors == 0
 
 
 def test_a_raising_callback_is_counted_and_does_not_stop_delivery(

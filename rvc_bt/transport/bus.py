@@ -212,12 +212,14 @@ class TypedPublisher:
             time.sleep(0.01)
         return True
 
-    def put_raw(self, payload: bytes) -> None:
-        """Publish bytes as they are (tests and replayers of recorded payloads)."""
+    def put_raw(self, payload: bytes | bytearray) -> None:
+        """Publish bytes as they are: an already encoded payload (a `FramePayload`, replayed recordings) or,
+        in tests, junk. Zenoh copies it before this returns, so the buffer may be reused at once."""
         try:
             self._pub.put(payload)
         except zenoh.ZError as exc:
             raise DeviceError(f"publisher on {self.key!r}: put failed: {exc}") from exc
+        self.published += 1
 
     def close(self) -> None:
         """Undeclare the publisher; safe to call twice."""

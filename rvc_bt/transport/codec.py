@@ -417,6 +417,35 @@ def _frame_parts(frame: Frame, jpeg_quality: int | None, unchecked: bool) -> tup
     return header, np.ascontiguousarray(image).reshape(-1).data
 
 
+def encode_raw_frame_header(seq: int, stamp_s: float, width: int, height: int, encoding: str,
+                            px_per_mm: float, size_bytes: int | None = None) -> bytes:
+    """The prefix and JSON header of a raw (mono8/bgr8) Frame: its pixels, appended, make the payload.
+
+    `size_bytes` pads the JSON with trailing spaces (JSON whitespace: every decoder skips it) to that many
+    bytes of prefix and header, so that a sender writing pixels into a payload buffer keeps them at one
+    offset (`FramePayload`); None gives the compact header `encode` writes.
+
+    Raises:
+        WireError: a field breaks the Frame contract, the encoding is not raw, or the header needs more
+            than `size_bytes`.
+    """
+    try:
+        header = _fields_frame_header({"seq": seq, "stamp_s": stamp_s, "width": width, "height": height,
+                                       "encoding": encoding, "px_per_mm": px_per_mm})
+        if header["encoding"] == "jpeg":
+            raise _FieldError("encoding", "a raw encoding ('mono8' or 'bgr8')", encoding)
+    except _FieldError as exc:
+        raise WireError(f"encode Frame: {exc}") from None
+    text = json.dumps(header, separators=(",", ":")).encode("utf-8")
+    if size_bytes is not None:
+        room = size_bytes - PREFIX_BYTES
+        if len(text) > room:
+            raise WireError(f"encode Frame: the header needs {PREFIX_BYTES + len(text)} bytes, "
+                            f"more than the {size_bytes} reserved for it")
+        text = text.ljust(room)
+    return _PREFIX.pack(MAGIC, WIRE_VERSION, MESSAGE_TYPES[Frame], len(text)) + text
+
+
 def _check_image(image: np.ndarray, width: int, height: int, encoding: str) -> None:
     expected = (height, width) if encoding == "mono8" else (height, width, 3)
     if image.dtype != np.uint8:
