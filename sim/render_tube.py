@@ -172,10 +172,9 @@ def blur_variable(layer: F32, sigma_px: F32) -> F32:
             if f not in padded:
                 padded[f] = _pad_to(layer, f)
             src = padded[f]
-        blurred = _blur_uniform(np.ascontiguousarray(src[r0:r1, c0:c1]), sigma)
+        blurred = _blur_uniform(src[r0:r1, c0:c1], sigma)
         b0, b1, b2, b3 = (int(v) for v in box)
-        accumulate_level(out[b0:b1, b2:b3], np.ascontiguousarray(blurred[b0 - r0:b1 - r0, b2 - c0:b3 - c0]),
-                         np.ascontiguousarray(level[b0:b1, b2:b3]), k)
+        accumulate_level(out[b0:b1, b2:b3], blurred[b0 - r0:b1 - r0, b2 - c0:b3 - c0], level[b0:b1, b2:b3], k)
     return out
 
 
