@@ -388,8 +388,14 @@ class MicroscopeRenderer:
         # Saturating uint8 arithmetic (OpenCV SIMD): error below one grey level, several times faster.
         # (cv2.split/merge are ~10x slower than these colour conversions on strided views.)
         keep = cv2.bitwise_not(cv2.extractChannel(sub, 3) if over else np.ascontiguousarray(sub[..., 0]))
-        out = cv2.multiply(roi, cv2.cvtColor(keep, cv2.COLOR_GRAY2BGR), scale=1.0 / 255.0)
+        # In place when each row of the frame's ROI view is packed (its rows strided, as a crop of a C-ordered
+        # frame is): OpenCV writes the blend into the view, so no blended copy is assigned. Else (a frame of
+        # another layout, which OpenCV refuses as a destination) the blend is made apart and copied in.
+        dst = roi if roi.strides[1:] == (roi.shape[2], 1) else None
+        blended = cv2.multiply(roi, cv2.cvtColor(keep, cv2.COLOR_GRAY2BGR), dst=dst, scale=1.0 / 255.0)
         if over:  # the frame is lit: the needle's light comes through the same vignette
             light = self._illumination[fy0:fy1, fx0:fx1]
-            out = cv2.add(out, cv2.multiply(cv2.cvtColor(sub, cv2.COLOR_BGRA2BGR), light, scale=1.0 / 255.0))
-        frame[fy0:fy1, fx0:fx1] = out
+            blended = cv2.add(blended, cv2.multiply(cv2.cvtColor(sub, cv2.COLOR_BGRA2BGR), light, scale=1.0 / 255.0),
+                              dst=blended)
+        if blended is not roi:
+            roi[...] = blended

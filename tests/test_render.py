@@ -346,3 +346,23 @@ def test_projecting_one_point_as_floats_matches_the_array_projection(scene: EyeS
     cam = scene.camera
     for x_m, y_m in ((0.0, 0.0), (1.3e-3, -0.7e-3), (-2.2e-3, 1.9e-3)):
         assert cam.project_xy(x_m, y_m) == tuple(cam.project(np.array([x_m, y_m, 0.4e-3])))
+
+
+@pytest.mark.parametrize("over", [True, False])
+def test_a_layer_blends_into_the_frame_in_place_or_through_a_copy_alike(renderer: MicroscopeRenderer,
+                                                                       over: bool) -> None:
+    """`_composite` lets OpenCV write the blend into the frame's ROI view; where it cannot (a frame whose
+    rows are not contiguous, here Fortran-ordered), the blend is copied in: the same pixels either way,
+    touching nothing outside the layer's rectangle, clipped at the frame's edge."""
+    rng = np.random.default_rng(4)
+    base = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    layer = rng.integers(0, 256, (60, 90, 4 if over else 1), dtype=np.uint8)
+    for x0, y0 in ((100, 200), (600, -20)):  # inside; over the right and top edges
+        in_place, copied = base.copy(), np.asfortranarray(base)
+        renderer._composite(in_place, layer, x0, y0, over=over)
+        renderer._composite(copied, layer, x0, y0, over=over)
+        assert np.array_equal(in_place, copied)
+        changed = np.argwhere((in_place != base).any(axis=2))
+        assert len(changed) > 0
+        assert changed[:, 0].min() >= max(y0, 0) and changed[:, 0].max() < y0 + 60
+        assert changed[:, 1].min() >= x0 and changed[:, 1].max() < min(x0 + 90, 640)
