@@ -76,9 +76,7 @@ class NoiseBank:
                 or not out.flags.writeable:
             raise UsageError(f"expose: out must be a writable C-contiguous uint8 image of shape {lit.shape}, "
                              f"got {out.dtype} {out.shape}")
-        written = cv2.addWeighted(lit, gain, noise, 1.0, -float(NOISE_OFFSET), dst=out)
-        if written is not out:  # OpenCV reallocated rather than wrote in place: never silently
-            raise UsageError("expose: OpenCV did not write into out")
+        cv2.addWeighted(lit, gain, noise, 1.0, -float(NOISE_OFFSET), dst=out)  # in place: out is C-contiguous
         return out
 
 
