@@ -82,5 +82,13 @@ def test_what_is_not_a_raw_frame_is_refused() -> None:
         FramePayload(8, 4).frame()
     with pytest.raises(WireError, match="'encoding'"):
         encode_raw_frame_header(0, 0.0, 8, 4, "jpeg", 100.0)
-    with pytest.raises(WireError, match="more than the 20 reserved"):
-        encode_raw_frame_header(0, 0.0, 8, 4, "bgr8", 100.0, size_bytes=20)
+
+
+
+def test_a_padded_header_takes_the_size_asked_or_the_next_64_byte_block_it_fits() -> None:
+    compact = encode_raw_frame_header(3, 0.1, 8, 4, "bgr8", 100.0)
+    assert len(encode_raw_frame_header(3, 0.1, 8, 4, "bgr8", 100.0, pad_to_bytes=200)) == 200
+    short = encode_raw_frame_header(3, 0.1, 8, 4, "bgr8", 100.0, pad_to_bytes=20)  # less than it needs
+    assert len(short) == -(-len(compact) // 64) * 64 and len(short) >= len(compact)
+    assert short[PREFIX_BYTES:].rstrip(b" ") == compact[PREFIX_BYTES:]
+    assert int.from_bytes(short[8:12], "little") == len(short) - PREFIX_BYTES

@@ -388,7 +388,7 @@ def encode(message: object, *, jpeg_quality: int | None = None, unchecked: bool 
             raise WireError(f"encode {kind.__name__}: {_FieldError(bad, 'a finite number', 'NaN or infinity')}") \
                 from None
         raise WireError(f"encode {kind.__name__}: not JSON-serializable: {exc}") from exc
-    return b"".join((_PREFIX.pack(MAGIC, WIRE_VERSION, type_id, len(text)), text, blob))
+    return b"".join((_envelope_head(type_id, text), blob))
 
 
 def _frame_parts(frame: Frame, jpeg_quality: int | None, unchecked: bool) -> tuple[dict[str, Any], Any]:
@@ -417,17 +417,22 @@ def _frame_parts(frame: Frame, jpeg_quality: int | None, unchecked: bool) -> tup
     return header, np.ascontiguousarray(image).reshape(-1).data
 
 
+def _envelope_head(type_id: int, text: bytes) -> bytes:
+    """The prefix (magic, version, type, header length) and the JSON header: all of a payload but its blob."""
+    return _PREFIX.pack(MAGIC, WIRE_VERSION, type_id, len(text)) + text
+
+
 def encode_raw_frame_header(seq: int, stamp_s: float, width: int, height: int, encoding: str,
-                            px_per_mm: float, size_bytes: int | None = None) -> bytes:
+                            px_per_mm: float, pad_to_bytes: int | None = None) -> bytes:
     """The prefix and JSON header of a raw (mono8/bgr8) Frame: its pixels, appended, make the payload.
 
-    `size_bytes` pads the JSON with trailing spaces (JSON whitespace: every decoder skips it) to that many
-    bytes of prefix and header, so that a sender writing pixels into a payload buffer keeps them at one
-    offset (`FramePayload`); None gives the compact header `encode` writes.
+    `pad_to_bytes` pads the JSON with trailing spaces (JSON whitespace: every decoder skips it) so that
+    prefix and header take that many bytes, or, when they need more, the next multiple of 64: a sender
+    that writes pixels into a payload buffer keeps them at one aligned offset (`FramePayload`, which grows
+    its buffer when the length it gets back differs). None gives the compact header `encode` writes.
 
     Raises:
-        WireError: a field breaks the Frame contract, the encoding is not raw, or the header needs more
-            than `size_bytes`.
+        WireError: a field breaks the Frame contract (names it), or the encoding is not raw.
     """
     try:
         header = _fields_frame_header({"seq": seq, "stamp_s": stamp_s, "width": width, "height": height,
@@ -437,13 +442,11 @@ def encode_raw_frame_header(seq: int, stamp_s: float, width: int, height: int, e
     except _FieldError as exc:
         raise WireError(f"encode Frame: {exc}") from None
     text = json.dumps(header, separators=(",", ":")).encode("utf-8")
-    if size_bytes is not None:
-        room = size_bytes - PREFIX_BYTES
-        if len(text) > room:
-            raise WireError(f"encode Frame: the header needs {PREFIX_BYTES + len(text)} bytes, "
-                            f"more than the {size_bytes} reserved for it")
-        text = text.ljust(room)
-    return _PREFIX.pack(MAGIC, WIRE_VERSION, MESSAGE_TYPES[Frame], len(text)) + text
+    if pad_to_bytes is not None:
+        needed = PREFIX_BYTES + len(text)
+        size = pad_to_bytes if needed <= pad_to_bytes else -(-needed // 64) * 64
+        text = text.ljust(size - PREFIX_BYTES)
+    return _envelope_head(MESSAGE_TYPES[Frame], text)
 
 
 def _check_image(image: np.ndarray, width: int, height: int, encoding: str) -> None:

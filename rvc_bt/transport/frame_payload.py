@@ -47,17 +47,11 @@ class FramePayload:
         Raises:
             WireError: a header field breaks the Frame contract (names the field).
         """
-        try:
-            header = encode_raw_frame_header(seq, stamp_s, self.width_px, self.height_px, self.encoding,
-                                             px_per_mm, size_bytes=self._header_bytes)
-        except WireError:
-            # Too long for the reserved room (or invalid: the unpadded call says which): grow in 64-byte steps.
-            needed = len(encode_raw_frame_header(seq, stamp_s, self.width_px, self.height_px, self.encoding,
-                                                 px_per_mm))
-            self._header_bytes = -(-needed // 64) * 64
+        header = encode_raw_frame_header(seq, stamp_s, self.width_px, self.height_px, self.encoding, px_per_mm,
+                                         pad_to_bytes=self._header_bytes)
+        if len(header) != self._header_bytes:  # longer than the room reserved: a new buffer, 64-byte aligned
+            self._header_bytes = len(header)
             self._allocate()
-            header = encode_raw_frame_header(seq, stamp_s, self.width_px, self.height_px, self.encoding,
-                                             px_per_mm, size_bytes=self._header_bytes)
         self.payload[:self._header_bytes] = header
         self._stamp = (int(seq), float(stamp_s), float(px_per_mm))
         return self.image
