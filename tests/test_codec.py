@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from rvc_bt.errors import WireError
 from rvc_bt.model.description import RobotDescription, ToolFrames
+from rvc_bt.transport import codec
 from rvc_bt.transport.codec import (
     MAGIC,
     MESSAGE_TYPES,
@@ -105,7 +106,7 @@ def test_goal_round_trip(u: float, v: float, source: str, stamp: float) -> None:
 
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**53), 2**53) | finite | text,
+    st.none() | st.booleans() | st.integers(-(2**53), 2**53) | st.integers(-(2**80), 2**80) | finite | text,
     lambda children: st.lists(children, max_size=4) | st.dictionaries(text, children, max_size=4),
     max_leaves=12,
 )
@@ -116,6 +117,38 @@ json_values = st.recursive(
 def test_json_message_round_trip(kind: str, data: dict) -> None:
     msg = JsonMessage(kind=kind, data=data)
     assert decode(encode(msg), JsonMessage) == msg
+
+
+@settings(max_examples=100, deadline=None)
+@given(data=json_values, ascii_only=st.booleans())
+def test_a_header_reads_the_same_whichever_parser_reads_it(data: object, ascii_only: bool) -> None:
+    """orjson reads most headers and json the rest (long integers, what orjson refuses): same values."""
+    raw = json.dumps(data, ensure_ascii=ascii_only).encode()
+    parsed = codec._parse_header(memoryview(raw), json_message=True)
+    assert parsed == (json.loads(raw), True)
+    assert isinstance(parsed, tuple) and _same_types(parsed[0], json.loads(raw))
+
+
+def _same_types(a: object, b: object) -> bool:
+    """Equal values of the same types all the way down (1 == 1.0 would hide an integer read as a float)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        assert isinstance(b, dict)
+        return a.keys() == b.keys() and all(_same_types(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        assert isinstance(b, list)
+        return len(a) == len(b) and all(_same_types(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+def test_integers_beyond_64_bits_and_non_string_keys_go_as_json_writes_them() -> None:
+    """What orjson refuses to write or would read differently takes json's path both ways."""
+    msg = JsonMessage("x", {"n": 2**70, "m": -(2**64), "keys": {1: "a", 2.5: "b"}})
+    decoded = decode(encode(msg), JsonMessage)
+    assert isinstance(decoded, JsonMessage)
+    assert decoded.data == {"n": 2**70, "m": -(2**64), "keys": {"1": "a", "2.5": "b"}}
+    assert type(decoded.data["n"]) is int
 
 
 def test_finite_values_whose_sum_overflows_are_accepted() -> None:
@@ -346,9 +379,12 @@ def test_decode_rejects_a_non_message_kind() -> None:
     (Frame(seq=0, stamp_s=0.0, width=4, height=4, encoding="mono8", px_per_mm=1.0,
            image=np.zeros((4, 4), np.float32)), ["Frame", "'image'", "uint8", "float32"]),
     (JsonMessage("x", {"a": math.inf}), ["JsonMessage", "data.a"]),
+    (JsonMessage("x", {"a": [1.0, {"b": np.float64("nan")}]}), ["JsonMessage", "data.a[1].b", "finite"]),
+    (JsonMessage("x", {"a": [(2.0, -math.inf)]}), ["JsonMessage", "data.a[0][1]", "finite"]),
     (JsonMessage("x", {"a": object()}), ["JsonMessage", "JSON-serializable"]),
     ("a string", ["str is not a wire message"]),
-], ids=["nan-command", "dq-length", "frame-shape", "frame-dtype", "json-inf", "json-object", "not-a-message"])
+], ids=["nan-command", "dq-length", "frame-shape", "frame-dtype", "json-inf", "json-nested-numpy-nan",
+        "json-nested-tuple-inf", "json-object", "not-a-message"])
 def test_encode_refuses_an_invalid_message(message: object, words: list[str]) -> None:
     with pytest.raises(WireError) as err:
         encode(message)

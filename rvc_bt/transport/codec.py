@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import numbers
+import re
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from typing import Any, TypeVar, cast
 
 import cv2
 import numpy as np
+import orjson
 
 from rvc_bt.errors import WireError, short_repr
 from rvc_bt.model.description import RobotDescription, ToolFrames
@@ -220,14 +222,27 @@ def _bool(src: Mapping[str, Any], name: str) -> bool:
 
 
 def _find_nonfinite(data: Any, path: str) -> str | None:
-    """Path of the first NaN/inf inside nested JSON data, or None. Data that serializes with NaN and
-    infinity refused has none: the C encoder answers that ~10× faster than the walk, which then only
-    runs to name the bad field (or on data JSON cannot hold, which encoding reports anyway)."""
-    try:
-        json.dumps(data, allow_nan=False)
-        return None
-    except (TypeError, ValueError):
-        return _first_nonfinite(data, path)
+    """Path of the first NaN/inf inside nested JSON data, or None. `_all_finite` answers that ~3× faster
+    than the walk, which then only runs to name the bad field."""
+    return None if _all_finite(data) else _first_nonfinite(data, path)
+
+
+def _all_finite(obj: Any) -> bool:
+    """Whether no float inside nested JSON data is NaN or infinite (every float a JSON encoder would see)."""
+    if isinstance(obj, float):
+        return obj - obj == 0.0  # NaN for NaN and for ±inf
+    if isinstance(obj, dict):
+        obj = obj.values()
+    elif not isinstance(obj, list | tuple):
+        return True
+    for v in obj:
+        kind = type(v)
+        if kind is float:
+            if v - v != 0.0:
+                return False
+        elif kind is not int and kind is not str and v is not None and not _all_finite(v):
+            return False
+    return True
 
 
 def _first_nonfinite(obj: Any, path: str) -> str | None:
@@ -300,11 +315,15 @@ def _no_constant(text: str) -> float:
 # truth record, a sixth of walking the parsed data for them); the walk then only runs to name the field.
 _FINITE_JSON = json.JSONDecoder(parse_float=_finite_float, parse_constant=_no_constant)
 
+# An integer literal of 19 digits or more (no fraction, no exponent): it may not fit in 64 bits, which orjson
+# reads as a float where json keeps the integer, so such a header is read by json (a string holding such a
+# run of digits is too: the same result, only slower).
+_LONG_INTEGER = re.compile(rb"(?<![\d.])\d{19,}(?![\d.eE])")
+
 
 def _fields_json(src: Mapping[str, Any], finite_checked: bool = False) -> dict[str, Any]:
-    """`finite_checked`: the caller knows the data holds no NaN or infinity (encode serializes with them
-    refused and names the bad field if that fails; decode parsed it with `_FINITE_JSON`), so the data is
-    not walked here."""
+    """`finite_checked`: decode parsed the data refusing NaN and infinity (orjson, or `_FINITE_JSON`), so
+    it is not checked again; encode checks it here, and the walk names the first bad field."""
     data = _get(src, "data")
     if not isinstance(data, dict):
         raise _FieldError("data", "a JSON object", data)
@@ -369,26 +388,27 @@ def encode(message: object, *, jpeg_quality: int | None = None, unchecked: bool 
             header, blob = _frame_parts(message, jpeg_quality, unchecked)
         else:
             src = vars(message)
-            if unchecked:
-                header = dict(src)
-            elif kind is JsonMessage:  # the dumps below refuses NaN: one serialization, not two
-                header = _fields_json(src, finite_checked=True)
-            else:
-                header = _FIELDS[kind](src)
+            header = dict(src) if unchecked else _FIELDS[kind](src)  # JsonMessage: NaN refused by name here
             if isinstance(message, RobotDescription):
                 header["frames"] = vars(message.frames) if unchecked else header["frames"]
-            header = {k: list(v) if isinstance(v, tuple) else v for k, v in header.items()}
             blob = b""
-        text = json.dumps(header, separators=(",", ":"), allow_nan=unchecked).encode("utf-8")
+        # unchecked headers keep json's NaN literals: tests craft such payloads to see them refused
+        text = json.dumps(header, separators=(",", ":")).encode("utf-8") if unchecked else _dumps(header)
     except _FieldError as exc:
         raise WireError(f"encode {kind.__name__}: {exc}") from None
     except (TypeError, ValueError) as exc:
-        bad = _first_nonfinite(vars(message).get("data"), "data") if kind is JsonMessage else None
-        if bad:
-            raise WireError(f"encode {kind.__name__}: {_FieldError(bad, 'a finite number', 'NaN or infinity')}") \
-                from None
         raise WireError(f"encode {kind.__name__}: not JSON-serializable: {exc}") from exc
     return b"".join((_envelope_head(type_id, text), blob))
+
+
+def _dumps(header: dict[str, Any]) -> bytes:
+    """Compact UTF-8 JSON of a checked header (no NaN or infinity left in it, which orjson would write as
+    null). orjson is ~10× faster than json on the numbers of states and truth records; what it refuses
+    and json writes (keys that are not strings, integers beyond 64 bits, float subclasses) goes to json."""
+    try:
+        return orjson.dumps(header)
+    except orjson.JSONEncodeError:
+        return json.dumps(header, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
 def _frame_parts(frame: Frame, jpeg_quality: int | None, unchecked: bool) -> tuple[dict[str, Any], Any]:
@@ -441,7 +461,7 @@ def encode_raw_frame_header(seq: int, stamp_s: float, width: int, height: int, e
             raise _FieldError("encoding", "a raw encoding ('mono8' or 'bgr8')", encoding)
     except _FieldError as exc:
         raise WireError(f"encode Frame: {exc}") from None
-    text = json.dumps(header, separators=(",", ":")).encode("utf-8")
+    text = _dumps(header)
     if pad_to_bytes is not None:
         needed = PREFIX_BYTES + len(text)
         size = pad_to_bytes if needed <= pad_to_bytes else -(-needed // 64) * 64
@@ -532,18 +552,10 @@ def _decode_view(view: memoryview, want: int | None) -> object | str:
     if end > len(view):
         return (f"header: expected {header_len} bytes, only {len(view) - PREFIX_BYTES} follow the prefix "
                 "(truncated)")
-    finite_checked = False
-    try:
-        text = bytes(view[PREFIX_BYTES:end]).decode("utf-8")
-        if kind is JsonMessage:
-            try:
-                header, finite_checked = _FINITE_JSON.decode(text), True
-            except _NonFinite:  # parse it as it is: _fields_json's walk names the field
-                header = json.loads(text)
-        else:
-            header = json.loads(text)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        return f"header: expected a UTF-8 JSON object, got undecodable text ({exc})"
+    parsed = _parse_header(view[PREFIX_BYTES:end], kind is JsonMessage)
+    if isinstance(parsed, str):
+        return parsed
+    header, finite_checked = parsed
     if not isinstance(header, dict):
         return f"header: expected a JSON object, got {type(header).__name__}"
     blob = view[end:]
@@ -558,6 +570,30 @@ def _decode_view(view: memoryview, want: int | None) -> object | str:
         return kind(**fields)
     except ValueError as exc:  # RobotDescription's own checks (RobotModelError)
         return f"invalid: {exc}"
+
+
+def _parse_header(raw: memoryview, json_message: bool) -> tuple[Any, bool] | str:
+    """The parsed JSON header and whether it is known to hold no NaN or infinity, or what is wrong.
+
+    orjson reads it when it can (~5× faster than json, and it refuses NaN, infinity and numbers that
+    overflow, as `_FINITE_JSON` does); json reads the rest: an integer orjson would turn into a float, and
+    what orjson refuses, so that the error names what is wrong or the walk names the number that is not
+    finite."""
+    if not _LONG_INTEGER.search(raw):
+        try:
+            return orjson.loads(raw), True
+        except orjson.JSONDecodeError:
+            pass
+    try:
+        text = bytes(raw).decode("utf-8")
+        if json_message:
+            try:
+                return _FINITE_JSON.decode(text), True
+            except _NonFinite:  # parse it as it is: _fields_json's walk names the field
+                pass
+        return json.loads(text), False
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return f"header: expected a UTF-8 JSON object, got undecodable text ({exc})"
 
 
 def _decode_frame(header: dict[str, Any], blob: memoryview) -> Frame | str:
