@@ -12,7 +12,7 @@ blurred at reduced resolution so a strongly defocused shaft stays cheap.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -133,12 +133,12 @@ def _gaussian_reach_px(sigma_px: float) -> int:
     return (round(sigma_px * 8.0 + 1.0) | 1) // 2
 
 
-def _level_window(box: NDArray[np.int64], sigma_px: float, h: int, w: int) -> tuple[int, int, int, int]:
+def _level_window(box: Sequence[int], sigma_px: float, h: int, w: int) -> tuple[int, int, int, int]:
     """The part (r0, r1, c0, c1) of an (h, w) layer that blurring at `sigma_px` must see so that every pixel
     of `box` comes out as in the whole layer's blur: the box grown by the blur's reach (for a downsampled
     blur: its factor f, the bilinear upsampling's neighbour and the small image's reach, in whole f
     blocks), cut at the layer, whose own border the whole layer's blur treats the same way."""
-    r0, r1, c0, c1 = (int(v) for v in box)
+    r0, r1, c0, c1 = box
     if sigma_px <= 2.0:
         m = _gaussian_reach_px(sigma_px)
         return max(r0 - m, 0), min(r1 + m, h), max(c0 - m, 0), min(c1 + m, w)
@@ -160,9 +160,10 @@ def blur_variable(layer: F32, sigma_px: F32) -> F32:
     out = np.zeros_like(layer)
     h, w = layer.shape[:2]
     padded: dict[int, F32] = {}
+    box_rows: list[list[int]] = boxes.tolist()  # Python ints: cheaper to index and slice with than int64s
     for k in range(lo, hi + 1):  # a level no pixel draws on adds exactly zero
-        box = boxes[k]
-        if box[1] == 0:
+        b0, b1, b2, b3 = box = box_rows[k]
+        if b1 == 0:
             continue
         sigma = STACK_SIGMAS_PX[k]
         r0, r1, c0, c1 = _level_window(box, sigma, h, w)
@@ -173,7 +174,6 @@ def blur_variable(layer: F32, sigma_px: F32) -> F32:
                 padded[f] = _pad_to(layer, f)
             src = padded[f]
         blurred = _blur_uniform(src[r0:r1, c0:c1], sigma)
-        b0, b1, b2, b3 = (int(v) for v in box)
         accumulate_level(out[b0:b1, b2:b3], blurred[b0 - r0:b1 - r0, b2 - c0:b3 - c0], level[b0:b1, b2:b3], k)
     return out
 

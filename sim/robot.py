@@ -14,7 +14,6 @@ Not the place for tissue contact (sim/tissue.py) or for Zenoh (sim/server.py).
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -35,6 +34,7 @@ from sim.robot_description import (
     acceleration_limits,
     build_urdf,
 )
+from sim.shallow_copy import shallow_copy
 
 Array = NDArray[np.float64]
 RobotMode = Literal["ok", "stopped", "estopped"]
@@ -117,6 +117,10 @@ class SimRobot:
                              f"got {owner_timeout_s!r}")
         self.owner_timeout_s = float(owner_timeout_s)
         self.nq = self.model.nq
+        model = self.model
+        # per joint, as floats: velocity limit, largest velocity change in one period, position limits
+        self._limits_per_joint = (model.v_limit.tolist(), (model.a_limit * self.dt_s).tolist(),
+                                  model.q_lower.tolist(), model.q_upper.tolist())
         self.limits = LimitCounters()
         self.reset()
 
@@ -296,29 +300,42 @@ class SimRobot:
         self._integrate(active.dq)
 
     def _integrate(self, dq_cmd: Array) -> None:
-        model, dt = self.model, self.dt_s
-        # np.minimum/np.maximum rather than np.clip: the same values (inputs are finite), a third of the cost
-        v_lim = model.v_limit
-        dq = np.minimum(np.maximum(dq_cmd, -v_lim), v_lim)
-        self.limits.velocity += int(np.count_nonzero(dq != dq_cmd))
-        max_change = model.a_limit * dt
-        wanted = dq - self.dq
-        change = np.minimum(np.maximum(wanted, -max_change), max_change)
-        self.limits.acceleration += int(np.count_nonzero(np.abs(wanted) > max_change * (1 + 1e-12)))
-        dq = self.dq + change
-        q = self.q + dq * dt
-        q_clipped = np.minimum(np.maximum(q, model.q_lower), model.q_upper)
-        at_limit = q_clipped != q
-        self.limits.position += int(np.count_nonzero(at_limit))
-        dq = np.where(at_limit, 0.0, dq)
-        self.q, self.dq = q_clipped, dq
+        """One period of `dq_cmd` under the velocity, acceleration and position limits, each clip counted.
+
+        Joint by joint in Python floats: on 5 joints the NumPy form spent its time in per-call overhead.
+        The operations are the same IEEE ones in the same order (min(max(x, lo), hi) keeps the first
+        argument on a tie, as np.minimum/np.maximum do), so q and dq come out bit-identical."""
+        dt = self.dt_s
+        v_lims, max_changes, lowers, uppers = self._limits_per_joint
+        q_out, dq_out = [], []
+        clipped_v = clipped_a = clipped_q = 0
+        for cmd, dq0, q0, v_lim, max_change, lower, upper in zip(
+                dq_cmd.tolist(), self.dq.tolist(), self.q.tolist(), v_lims, max_changes, lowers, uppers,
+                strict=True):
+            dq = min(max(cmd, -v_lim), v_lim)
+            clipped_v += dq != cmd
+            wanted = dq - dq0
+            change = min(max(wanted, -max_change), max_change)
+            clipped_a += abs(wanted) > max_change * (1 + 1e-12)
+            dq = dq0 + change
+            q = q0 + dq * dt
+            q_clipped = min(max(q, lower), upper)
+            if q_clipped != q:
+                clipped_q += 1
+                dq = 0.0
+            q_out.append(q_clipped)
+            dq_out.append(dq)
+        self.limits.velocity += clipped_v
+        self.limits.acceleration += clipped_a
+        self.limits.position += clipped_q
+        self.q, self.dq = np.array(q_out), np.array(dq_out)
 
     def clone(self) -> SimRobot:
         """A copy that steps on its own (SimRig.clone): what a step edits in place (the limit counters,
         the per-sender rejections) is copied; the rest is shared, as a step replaces it (q, dq, the needle
         cache, accepted commands) or never changes it (spec, description, model)."""
-        twin = copy.copy(self)
-        twin.limits = copy.copy(self.limits)
+        twin = shallow_copy(self)
+        twin.limits = shallow_copy(self.limits)
         twin._foreign_by_sender = dict(self._foreign_by_sender)
         return twin
 

@@ -9,7 +9,6 @@ current state seq; real time: a wall-clock loop at 60 Hz. See docs/sim.md for th
 
 from __future__ import annotations
 
-import copy
 import os
 import signal
 import threading
@@ -33,6 +32,7 @@ from sim.clock import CONTROL_PERIOD_S, FRAME_RATE_HZ, LockstepClock, RealtimeCl
 from sim.motion import EyeMotion
 from sim.robot import SimRobot
 from sim.scene import EyeScene, make_scene
+from sim.shallow_copy import shallow_copy
 from sim.tissue import TissueModel, TissueStep
 from sim.truth import TruthMetrics, truth_record
 
@@ -98,8 +98,8 @@ class SimRig:
     def state(self, stamp_s: float) -> RobotState:
         """The robot state as published (seq = steps done)."""
         r = self.robot
-        return RobotState(seq=self.step_index, stamp_s=float(stamp_s), q=tuple(float(v) for v in r.q),
-                          dq=tuple(float(v) for v in r.dq), mode=r.mode, last_command_seq=r.last_command_seq,
+        return RobotState(seq=self.step_index, stamp_s=float(stamp_s), q=tuple(r.q.tolist()),
+                          dq=tuple(r.dq.tolist()), mode=r.mode, last_command_seq=r.last_command_seq,
                           rejected_commands=r.rejected_commands + self.ignored_commands)
 
     def render_frame(self, stamp_s: float, t_sim_s: float) -> Frame | None:
@@ -129,7 +129,7 @@ class SimRig:
     def truth(self, stamp_s: float) -> JsonMessage:
         """The truth record of the current step."""
         needle = self.robot.needle()
-        u, v = (float(x) for x in self.camera.project(self._tip_m))
+        u, v = self.camera.project_xy(float(self._tip_m[0]), float(self._tip_m[1]))
         return JsonMessage(kind="truth", data=truth_record(
             step=self.step_index, stamp_s=float(stamp_s), frame_seq=self.frame_seq, tip_m=self._tip_m,
             nominal_tip_m=needle.tip_m, tip_px=(u, v), physics=self._physics, rcm_error_m=needle.rcm_error_m,
@@ -166,7 +166,7 @@ class SimRig:
         robot model and vein geometry (the renderer's reuse cache is keyed by every input of the drawing,
         so whatever it holds the pixels are the same), and the last step's results (physics, tip, eye
         offset, the robot's needle points and accepted commands), which a step replaces, never edits."""
-        twin = copy.copy(self)
+        twin = shallow_copy(self)
         twin.robot, twin.tissue, twin.metrics = self.robot.clone(), self.tissue.clone(), self.metrics.clone()
         return twin
 
@@ -292,7 +292,7 @@ class SimServer:
         if not self._pipeline:
             return
         rig = self.rig.clone()
-        clock = copy.copy(self.clock)
+        clock = shallow_copy(self.clock)
         now = clock.now_s()
         clock.advance()
         self._ahead = (rig, rig.step(now, clock.now_s(), clock.frame_due()))

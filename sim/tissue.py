@@ -23,7 +23,6 @@ Deterministic for a seed (per-vein stiffness randomized ±20 %). Not the place f
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvc_bt.model.eye import EyeGeometry
+from sim.shallow_copy import shallow_copy
 
 Array = NDArray[np.float64]
 NeedleState = Literal["free", "contact", "retina_contact", "sliding", "in_lumen", "lower_wall", "through"]
@@ -208,15 +208,15 @@ class TissueModel:
         self._vein: int | None = None
         self._prev_nominal: Array | None = None
         self._tip: Array | None = None
-        self._axis_xy: Array | None = None
+        self._tip_axis: Array | None = None  # the last step's elbow→tip axis (`_skid_axis`)
         self._skid_m = 0.0
 
     def clone(self) -> TissueModel:
         """A copy that steps on its own (SimRig.clone): the contact (whose `damaged` flag a step sets) is
         copied; geometry, stiffnesses and bow sides are shared, and the arrays a step replaces, never edits."""
-        twin = copy.copy(self)
+        twin = shallow_copy(self)
         if self._contact is not None:
-            twin._contact = copy.copy(self._contact)
+            twin._contact = shallow_copy(self._contact)
         return twin
 
     # -- helpers --------------------------------------------------------------------------------------
@@ -259,9 +259,20 @@ class TissueModel:
         self._skid_m = min(p.skid_max_m, p.skid_fraction * excess) if excess > 0.0 else 0.0
         if not skid:
             self._skid_m = 0.0
-        elif self._axis_xy is not None and self._skid_m > 0.0:
-            tip = tip + self._skid_m * self._axis_xy
+        elif self._skid_m > 0.0:
+            axis = self._skid_axis()
+            if axis is not None:
+                tip = tip + self._skid_m * axis
         return tip, force, push, drag
+
+    def _skid_axis(self) -> Array | None:
+        """The direction a stuck tip skids in: this step's elbow→tip axis flattened onto XY, unit length
+        (None without an axis, or for a vertical one)."""
+        if self._tip_axis is None:
+            return None
+        a = np.array([float(self._tip_axis[0]), float(self._tip_axis[1]), 0.0])
+        n = float(np.linalg.norm(a))
+        return a / n if n > 1e-9 else None
 
     def _clamp_in_lumen(self, vein: int, nominal: Array) -> Array:
         sec = self._veins[vein].section(nominal)
@@ -281,11 +292,7 @@ class TissueModel:
         it the tip only sticks.
         """
         nominal = np.asarray(nominal_tip_m, dtype=float)
-        self._axis_xy = None
-        if tip_axis is not None:
-            a = np.array([float(tip_axis[0]), float(tip_axis[1]), 0.0])
-            n = float(np.linalg.norm(a))
-            self._axis_xy = a / n if n > 1e-9 else None
+        self._tip_axis = tip_axis  # turned into a skid direction only when the tip skids (`_skid_axis`)
         self._skid_m = 0.0
         events: list[TissueEvent] = []
         force = 0.0
@@ -317,7 +324,7 @@ class TissueModel:
                           skid_m=self._skid_m if stuck else 0.0)
 
     def _from_free(self, nominal: Array, stamp_s: float, events: list[TissueEvent]) -> tuple[Array, float]:
-        if float(nominal[2]) - float(self.eye.retina_height_m(nominal[0], nominal[1])) > self._clearance_m:
+        if float(nominal[2]) - self.eye.retina_height_at(nominal[0], nominal[1]) > self._clearance_m:
             self._vein = None  # well above any vein: skip the scene query (the common, cheap case)
             return nominal.copy(), 0.0
         h, vein = self._height(nominal)

@@ -13,12 +13,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.shallow_copy import shallow_copy
 from sim.tissue import TissueEvent, TissueStep
 
 Array = NDArray[np.float64]
 
 
 def _vec(v: Array) -> list[float]:
+    if isinstance(v, np.ndarray) and v.dtype == np.float64:
+        return v.tolist()  # the same Python floats, without a float() call per element
     return [float(x) for x in v]
 
 
@@ -40,7 +43,9 @@ class TruthMetrics:
 
     def clone(self) -> TruthMetrics:
         """A copy that updates on its own: the counts dict copied, every other field is a number."""
-        return TruthMetrics(**{**vars(self), "counts": dict(self.counts)})
+        twin = shallow_copy(self)
+        twin.counts = dict(self.counts)
+        return twin
 
     def update(self, nominal_eye_m: Array, physics: TissueStep, stamp_s: float, rcm_error_m: float) -> None:
         """Fold in one step: events first (so travel starts counting at the event step), then travel."""

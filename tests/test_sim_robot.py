@@ -65,6 +65,50 @@ def test_acceleration_and_velocity_limits_clip_and_count(robot: SimRobot) -> Non
     assert fresh.dq[2] == pytest.approx(-a_max * DT)
 
 
+def _integrate_with_arrays(robot: SimRobot, dq_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray, LimitCounters]:
+    """The limits as array operations (the robot's earlier form): the reference its float form must equal."""
+    model, dt, limits = robot.model, robot.dt_s, LimitCounters()
+    dq = np.minimum(np.maximum(dq_cmd, -model.v_limit), model.v_limit)
+    limits.velocity = int(np.count_nonzero(dq != dq_cmd))
+    max_change = model.a_limit * dt
+    wanted = dq - robot.dq
+    change = np.minimum(np.maximum(wanted, -max_change), max_change)
+    limits.acceleration = int(np.count_nonzero(np.abs(wanted) > max_change * (1 + 1e-12)))
+    dq = robot.dq + change
+    q = robot.q + dq * dt
+    q_clipped = np.minimum(np.maximum(q, model.q_lower), model.q_upper)
+    limits.position = int(np.count_nonzero(q_clipped != q))
+    return q_clipped, np.where(q_clipped != q, 0.0, dq), limits
+
+
+def test_integration_equals_the_array_form_bit_for_bit() -> None:
+    """Random states and commands that hit every limit (and land exactly on some): same bits, same counts."""
+    rng = np.random.default_rng(7)
+    robot = SimRobot()
+    model = robot.model
+    hit = LimitCounters()
+    for trial in range(300):
+        span = model.q_upper - model.q_lower
+        robot.q = model.q_lower + span * rng.uniform(-0.01, 1.01, robot.nq)
+        robot.q = np.minimum(np.maximum(robot.q, model.q_lower), model.q_upper)
+        robot.dq = model.v_limit * rng.uniform(-1.0, 1.0, robot.nq)
+        dq_cmd = model.v_limit * rng.uniform(-1.5, 1.5, robot.nq)
+        if trial % 3 == 0:  # ties: a command exactly at the limit, or exactly the current velocity
+            dq_cmd[trial % robot.nq] = model.v_limit[trial % robot.nq]
+            dq_cmd[(trial + 1) % robot.nq] = robot.dq[(trial + 1) % robot.nq]
+        if trial % 5 == 0:
+            dq_cmd[trial % robot.nq] = -0.0
+        want_q, want_dq, want_limits = _integrate_with_arrays(robot, dq_cmd)
+        robot.limits = LimitCounters()
+        robot._integrate(dq_cmd)
+        assert robot.q.tobytes() == want_q.tobytes() and robot.dq.tobytes() == want_dq.tobytes()
+        assert robot.limits == want_limits
+        hit.position += want_limits.position
+        hit.velocity += want_limits.velocity
+        hit.acceleration += want_limits.acceleration
+    assert hit.position > 0 and hit.velocity > 0 and hit.acceleration > 0  # every limit was exercised
+
+
 def test_position_limit_clips_and_zeroes_velocity(robot: SimRobot) -> None:
     lower = robot.model.q_lower[2]
     robot.q[2] = lower + 1e-6

@@ -68,6 +68,18 @@ def events_of(steps: list, kind: str) -> list:
 TOP = 2 * RADIUS  # vein top above the retina at x = 0 (retina height 0 there)
 
 
+def test_retina_height_of_one_point_equals_the_array_form_bit_for_bit() -> None:
+    """The physics' float shortcut (`retina_height_at`) gives `retina_height_m`'s bits, out to the cup's rim."""
+    eye = EyeGeometry()
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-1.2 * eye.retina_radius_m, 1.2 * eye.retina_radius_m, (2000, 2))
+    points[:5] = [(0.0, 0.0), (-0.0, 0.0), (eye.retina_radius_m, 0.0), (0.0, -eye.retina_radius_m), (1e-3, 2e-3)]
+    for x, y in points:
+        want = float(eye.retina_height_m(np.float64(x), np.float64(y)))
+        assert eye.retina_height_at(np.float64(x), np.float64(y)) == want
+        assert math.copysign(1.0, eye.retina_height_at(x, y)) == math.copysign(1.0, want)
+
+
 def test_free_tip_follows_nominal() -> None:
     steps = run(tissue(), vertical(0.0, 1e-3, 0.5e-3))
     assert all(s.state == "free" and s.force_n == 0.0 for s in steps)

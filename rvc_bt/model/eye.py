@@ -43,6 +43,13 @@ class EyeGeometry:
         radius = self.retina_radius_m
         return np.asarray(radius - np.sqrt(np.maximum(radius * radius - r2, 0.0)), dtype=float)
 
+    def retina_height_at(self, x_m: float, y_m: float) -> float:
+        """`retina_height_m` of one point, in floats: the same IEEE operations without arrays (the
+        simulator's physics asks it every step)."""
+        x, y = float(x_m), float(y_m)
+        radius = self.retina_radius_m
+        return radius - math.sqrt(max(radius * radius - (x * x + y * y), 0.0))
+
     def height_above_retina_m(self, point_m: Vec3) -> float:
         """Vertical distance from a point down to the retina surface (negative below it)."""
         return float(point_m[2] - self.retina_height_m(point_m[0], point_m[1]))
