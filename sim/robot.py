@@ -111,6 +111,8 @@ class SimRobot:
         self.spec = spec or NeedleRobotSpec()
         self.description = sim_description(self.spec)
         self.model = RobotModel(self.description)
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"SimRobot: dt_s must be a finite positive number of seconds, got {dt_s!r}")
         self.dt_s = float(dt_s)
         if not (math.isfinite(owner_timeout_s) and owner_timeout_s > 0):
             raise ValueError(f"SimRobot: owner_timeout_s must be a finite positive number of seconds, "
@@ -303,8 +305,10 @@ class SimRobot:
         """One period of `dq_cmd` under the velocity, acceleration and position limits, each clip counted.
 
         Joint by joint in Python floats: on 5 joints the NumPy form spent its time in per-call overhead.
-        The operations are the same IEEE ones in the same order (min(max(x, lo), hi) keeps the first
-        argument on a tie, as np.minimum/np.maximum do), so q and dq come out bit-identical."""
+        The operations are the same IEEE ones in the same order, so q and dq come out bit-identical.
+        min/max and np.minimum/np.maximum differ only on a tie of +0 with −0 (Python keeps the first
+        argument, NumPy the second). None arises here: the velocity bounds and the velocity changes allowed
+        in a period are nonzero, and a position is −0 only if it started so or a limit is −0."""
         dt = self.dt_s
         v_lims, max_changes, lowers, uppers = self._limits_per_joint
         q_out, dq_out = [], []

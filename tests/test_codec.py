@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import collections
+import datetime
+import enum
 import json
 import math
 import struct
+import uuid
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -149,6 +154,32 @@ def test_integers_beyond_64_bits_and_non_string_keys_go_as_json_writes_them() ->
     assert isinstance(decoded, JsonMessage)
     assert decoded.data == {"n": 2**70, "m": -(2**64), "keys": {"1": "a", "2.5": "b"}}
     assert type(decoded.data["n"]) is int
+
+
+@dataclass
+class _Point:
+    x: float
+
+
+class _Colour(enum.Enum):
+    RED = 1
+
+
+@pytest.mark.parametrize("value", [_Point(math.nan), _Point(1.0), _Colour.RED, datetime.datetime(2026, 1, 1),
+                                   uuid.UUID(int=5)], ids=["dataclass-nan", "dataclass", "enum", "datetime", "uuid"])
+def test_json_message_data_json_cannot_write_is_refused_not_written_by_orjson(value: object) -> None:
+    """orjson writes dataclasses, Enums, datetimes and UUIDs (a NaN in them as null): encode refuses them
+    by name, as json always did."""
+    with pytest.raises(WireError, match="not JSON-serializable"):
+        encode(JsonMessage("x", {"nested": [1.0, {"v": value}]}))
+
+
+def test_json_message_with_subclassed_containers_and_floats_goes_as_json_writes_it() -> None:
+    data = {"o": collections.OrderedDict(b=np.float64(2.5)), "t": (1.0, 2)}
+    decoded = decode(encode(JsonMessage("x", data)), JsonMessage)
+    assert isinstance(decoded, JsonMessage) and decoded.data == {"o": {"b": 2.5}, "t": [1.0, 2]}
+    with pytest.raises(WireError, match=r"data\.o\.b"):
+        encode(JsonMessage("x", {"o": collections.OrderedDict(b=math.inf)}))
 
 
 def test_finite_values_whose_sum_overflows_are_accepted() -> None:

@@ -351,6 +351,12 @@ def test_estop_reset_releases_ownership(robot: SimRobot) -> None:
         SimRobot(owner_timeout_s=0.0)
 
 
+@pytest.mark.parametrize("dt_s", [0.0, -DT, math.inf, math.nan])
+def test_a_control_period_that_is_not_positive_is_refused(dt_s: float) -> None:
+    with pytest.raises(ValueError, match="dt_s must be a finite positive number"):
+        SimRobot(dt_s=dt_s)
+
+
 def robot_view(robot: SimRobot) -> tuple[object, ...]:
     """Everything of the robot that a state, a later step or a later submit can see."""
     return (robot.q.tobytes(), robot.dq.tobytes(), robot.mode, robot.last_command_seq, robot.rejected_commands,

@@ -222,27 +222,52 @@ def _bool(src: Mapping[str, Any], name: str) -> bool:
 
 
 def _find_nonfinite(data: Any, path: str) -> str | None:
-    """Path of the first NaN/inf inside nested JSON data, or None. `_all_finite` answers that ~3× faster
+    """Path of the first NaN/inf inside nested JSON data, or None. `_scan_json` answers that ~3× faster
     than the walk, which then only runs to name the bad field."""
-    return None if _all_finite(data) else _first_nonfinite(data, path)
+    return _first_nonfinite(data, path) if _scan_json(data) == _NON_FINITE else None
 
 
-def _all_finite(obj: Any) -> bool:
-    """Whether no float inside nested JSON data is NaN or infinite (every float a JSON encoder would see)."""
-    if isinstance(obj, float):
-        return obj - obj == 0.0  # NaN for NaN and for ±inf
-    if isinstance(obj, dict):
-        obj = obj.values()
-    elif not isinstance(obj, list | tuple):
-        return True
-    for v in obj:
-        kind = type(v)
-        if kind is float:
+# What `_scan_json` finds in nested JSON data: only plain types with finite floats (0), a float that is NaN or
+# infinite, or else a value of another type (a float or dict subclass, a dataclass, an Enum, a datetime...).
+_NON_FINITE = 1
+_NOT_PLAIN = 2
+
+
+def _scan_json(obj: Any) -> int:
+    """0 when the data holds only dict, list, tuple, str, int, float, bool and None with every float finite:
+    what orjson writes as `json` would. `_NON_FINITE` when any float a JSON encoder would see (subclasses
+    and floats inside subclassed containers included) is NaN or infinite. Else `_NOT_PLAIN`: `json` then
+    writes it or refuses it, as it always did (orjson writes dataclasses, Enums and datetimes, and would
+    write a NaN inside them as null)."""
+    kind = type(obj)
+    if kind is float:
+        return 0 if obj - obj == 0.0 else _NON_FINITE  # NaN for NaN and for ±inf
+    if kind is str or kind is int or kind is bool or obj is None:
+        return 0
+    found = 0
+    if kind is dict:
+        items = obj.values()
+    elif kind is list or kind is tuple:
+        items = obj
+    elif isinstance(obj, float):
+        return _NOT_PLAIN if math.isfinite(obj) else _NON_FINITE
+    elif isinstance(obj, dict):
+        items, found = obj.values(), _NOT_PLAIN
+    elif isinstance(obj, list | tuple):
+        items, found = obj, _NOT_PLAIN
+    else:
+        return _NOT_PLAIN
+    for v in items:
+        t = type(v)
+        if t is float:
             if v - v != 0.0:
-                return False
-        elif kind is not int and kind is not str and v is not None and not _all_finite(v):
-            return False
-    return True
+                return _NON_FINITE
+        elif t is not str and t is not int and v is not None:
+            inner = _scan_json(v)
+            if inner == _NON_FINITE:
+                return inner
+            found |= inner
+    return found
 
 
 def _first_nonfinite(obj: Any, path: str) -> str | None:
@@ -322,8 +347,9 @@ _LONG_INTEGER = re.compile(rb"(?<![\d.])\d{19,}(?![\d.eE])")
 
 
 def _fields_json(src: Mapping[str, Any], finite_checked: bool = False) -> dict[str, Any]:
-    """`finite_checked`: decode parsed the data refusing NaN and infinity (orjson, or `_FINITE_JSON`), so
-    it is not checked again; encode checks it here, and the walk names the first bad field."""
+    """`finite_checked`: the caller knows the data holds no NaN or infinity (decode parsed it refusing them,
+    with orjson or `_FINITE_JSON`; encode scanned it), so it is not checked again. Else the walk names the
+    first bad field."""
     data = _get(src, "data")
     if not isinstance(data, dict):
         raise _FieldError("data", "a JSON object", data)
@@ -383,17 +409,25 @@ def encode(message: object, *, jpeg_quality: int | None = None, unchecked: bool 
                         f"{[t.__name__ for t in MESSAGE_TYPES]})")
     if jpeg_quality is not None and kind is not Frame:
         raise WireError(f"encode {kind.__name__}: jpeg_quality applies to Frame only, got {jpeg_quality!r}")
+    plain = True  # the header holds only plain JSON types (`_scan_json`)
     try:
         if isinstance(message, Frame):
             header, blob = _frame_parts(message, jpeg_quality, unchecked)
         else:
             src = vars(message)
-            header = dict(src) if unchecked else _FIELDS[kind](src)  # JsonMessage: NaN refused by name here
+            if unchecked:
+                header = dict(src)
+            elif kind is JsonMessage:  # its data may hold anything; a NaN in it is refused by name here
+                scan = _scan_json(src.get("data"))
+                header = _fields_json(src, finite_checked=scan != _NON_FINITE)
+                plain = scan == 0
+            else:  # rebuilt from checked plain values
+                header = _FIELDS[kind](src)
             if isinstance(message, RobotDescription):
                 header["frames"] = vars(message.frames) if unchecked else header["frames"]
             blob = b""
         # unchecked headers keep json's NaN literals: tests craft such payloads to see them refused
-        text = json.dumps(header, separators=(",", ":")).encode("utf-8") if unchecked else _dumps(header)
+        text = json.dumps(header, separators=(",", ":")).encode("utf-8") if unchecked else _dumps(header, plain)
     except _FieldError as exc:
         raise WireError(f"encode {kind.__name__}: {exc}") from None
     except (TypeError, ValueError) as exc:
@@ -401,14 +435,17 @@ def encode(message: object, *, jpeg_quality: int | None = None, unchecked: bool 
     return b"".join((_envelope_head(type_id, text), blob))
 
 
-def _dumps(header: dict[str, Any]) -> bytes:
+def _dumps(header: dict[str, Any], plain: bool = True) -> bytes:
     """Compact UTF-8 JSON of a checked header (no NaN or infinity left in it, which orjson would write as
-    null). orjson is ~10× faster than json on the numbers of states and truth records; what it refuses
-    and json writes (keys that are not strings, integers beyond 64 bits, float subclasses) goes to json."""
-    try:
-        return orjson.dumps(header)
-    except orjson.JSONEncodeError:
-        return json.dumps(header, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    null). orjson is ~10× faster than json on the numbers of states and truth records. json writes what is
+    not `plain` (`_scan_json`) and what orjson refuses (keys that are not strings, integers beyond 64 bits),
+    so it accepts and refuses what it always did."""
+    if plain:
+        try:
+            return orjson.dumps(header)
+        except orjson.JSONEncodeError:
+            pass
+    return json.dumps(header, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
 def _frame_parts(frame: Frame, jpeg_quality: int | None, unchecked: bool) -> tuple[dict[str, Any], Any]:
