@@ -9,6 +9,7 @@ for bad input: it returns a WireError naming the message kind, the field, and ex
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import numbers
@@ -441,10 +442,8 @@ def _dumps(header: dict[str, Any], plain: bool = True) -> bytes:
     not `plain` (`_scan_json`) and what orjson refuses (keys that are not strings, integers beyond 64 bits),
     so it accepts and refuses what it always did."""
     if plain:
-        try:
+        with contextlib.suppress(orjson.JSONEncodeError):  # json writes what orjson refuses
             return orjson.dumps(header)
-        except orjson.JSONEncodeError:
-            pass
     return json.dumps(header, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
@@ -617,17 +616,13 @@ def _parse_header(raw: memoryview, json_message: bool) -> tuple[Any, bool] | str
     what orjson refuses, so that the error names what is wrong or the walk names the number that is not
     finite."""
     if not _LONG_INTEGER.search(raw):
-        try:
+        with contextlib.suppress(orjson.JSONDecodeError):  # json says what is wrong with it, below
             return orjson.loads(raw), True
-        except orjson.JSONDecodeError:
-            pass
     try:
         text = bytes(raw).decode("utf-8")
         if json_message:
-            try:
+            with contextlib.suppress(_NonFinite):  # else parsed as it is: _fields_json's walk names the field
                 return _FINITE_JSON.decode(text), True
-            except _NonFinite:  # parse it as it is: _fields_json's walk names the field
-                pass
         return json.loads(text), False
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         return f"header: expected a UTF-8 JSON object, got undecodable text ({exc})"
