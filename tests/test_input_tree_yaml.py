@@ -37,9 +37,10 @@ HOSTILE = [
     ("deep_lists", "version: 1\nroot: " + "[" * 300 + "]" * 300 + "\n", 2, 106,
      [f"nested deeper than {MAX_DEPTH} levels"]),
     ("deep_tree", _nested_tree(300), 2, _DEEP_TREE_COL, [f"nested deeper than {MAX_DEPTH} levels"]),
-    # 60 written levels under `b`, then *a brings 60 more: level 101 is the 40th list of &a (line 1).
+    # 60 written levels under `b`, then *a brings 60 more: level 101 is inside the copy that *a (line 2,
+    # column 64) stands for, and a copy's contents are placed at its alias.
     ("deep_through_alias", "a: &a " + "[" * 60 + "]" * 60 + "\nb: " + "[" * 60 + "*a" + "]" * 60 + "\n",
-     1, 46, [f"nested deeper than {MAX_DEPTH} levels", "once aliases are expanded"]),
+     2, 64, [f"nested deeper than {MAX_DEPTH} levels", "once aliases are expanded"]),
 ]
 IDS = [case[0] for case in HOSTILE]
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -101,7 +102,8 @@ def _recording_path(args: argparse.Namespace, tree_name: str, seed: int | None) 
         return writable_file("--record", args.record)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     seed_part = "" if seed is None else f"_seed{seed}"
-    default = Path("recordings") / f"{tree_name}{seed_part}_{stamp}.mcap"
+    slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", tree_name).lstrip(".") or "tree"  # a display name may hold spaces
+    default = Path("recordings") / f"{slug}{seed_part}_{stamp}.mcap"
     return writable_file("the default recording (choose a file with --record F, or --no-record)", default)
 
 

@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from rvc_bt.commands._arg_checks import writable_file
 from rvc_bt.commands.validate import add_set_argument
 from rvc_bt.tree.load import load_tree
 from rvc_bt.tree.render import ABORT_LABEL, node_table, render_svg, unicode_text, write_dot
@@ -27,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    for flag, out in (("--dot", args.dot), ("--svg", args.svg)):
+        if out is not None:  # before anything is drawn: a bad path is a usage error, not a traceback
+            writable_file(flag, out)
     tree = load_tree(args.tree, args.overrides)
     sys.stdout.write(f"{tree.name} ({args.tree})\n{unicode_text(tree.root)}\n")
     if tree.abort is not None:
@@ -35,6 +39,9 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(node_table(tree.specs) + "\n")
         if tree.abort_specs is not None:
             sys.stdout.write(f"{ABORT_LABEL}:\n{node_table(tree.abort_specs)}\n")
+    for out in (args.dot, args.svg):
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)  # writable_file found it creatable
     if args.dot is not None:
         write_dot(tree.root, args.dot, tree.abort)
         sys.stdout.write(f"wrote {args.dot}\n")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Annotated
 
 import py_trees
 from pydantic import Field
@@ -21,11 +22,15 @@ from rvc_bt.executive.goal_picker import snap_to_vein
 from rvc_bt.log import get_logger
 from rvc_bt.plugins.base import PluginParams, Skill
 
+#: A goal coordinate: any finite number (whether it is on the image is checked when the trial starts).
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
 _log = get_logger("skill.wait_for_goal")
 
 
 class WaitForGoalParams(PluginParams):
-    goal_px: tuple[float, float] | None = Field(None, description="goal pixel (u, v); default: --goal or console")
+    goal_px: tuple[FiniteFloat, FiniteFloat] | None = Field(
+        None, description="goal pixel (u, v); default: --goal or console")
     timeout_s: float = Field(120.0, gt=0, le=3600,
                              description="how long to wait for a console click (wall-clock s, as a person clicks)")
     margin_px: float = Field(20.0, ge=0, le=200, description="a goal closer than this to the border is refused")

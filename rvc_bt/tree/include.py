@@ -13,12 +13,16 @@ from pathlib import Path
 from typing import Any
 
 from rvc_bt.tree.registry import did_you_mean
-from rvc_bt.tree.source import Loc, Problem, Unresolved, YList, YMap, describe, load_source
+from rvc_bt.tree.source import MAX_NODES, Loc, Problem, Unresolved, YList, YMap, count_nodes, describe, load_source
 from rvc_bt.tree.spec import KINDS
 
 SUPPORTED_VERSIONS = (1,)
+#: The most included files one tree may load, counting repeats. An include of a file that includes
+#: another twice, and so on, doubles per level: 14 files of 8 lines stood for 16 000 nodes.
+MAX_INCLUDES = 500
 TOP_KEYS = ("version", "name", "params", "root", "abort")
-_WHOLE = re.compile(r"^\$\{([A-Za-z_][A-Za-z0-9_]*)\}$")
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_WHOLE = re.compile(r"^\$\{([^}]*)\}$")  # as _PART reads names: a whole reference keeps its value's type
 _PART = re.compile(r"\$\{([^}]*)\}")
 
 
@@ -38,6 +42,14 @@ class Site:
         return f"{self.path}<{self.target}>"
 
 
+@dataclass
+class _Budget:
+    """What one tree has loaded so far, across all its includes: included files and located values."""
+
+    includes: int = 0
+    nodes: int = 0
+
+
 class Document:
     """One loaded file: its display name, its declared params, and its (include-expanded) root node."""
 
@@ -49,23 +61,32 @@ class Document:
 
 
 def load_document(path: Path, problems: list[Problem], site: Site | None = None,
-                  chain: tuple[Path, ...] = ()) -> Document | None:
+                  chain: tuple[Path, ...] = (), budget: _Budget | None = None) -> Document | None:
     """Load `path` (included at `site` through `chain`, or the top file when `site` is None), appending every
-    problem; a problem about the included file as a whole (syntax, top level) also names the include site."""
+    problem; a problem about the included file as a whole (syntax, top level) also names the include site.
+    `budget` counts what the whole tree has loaded so far (a fresh one for the top file)."""
     start = len(problems)
     try:
-        return _load(path, problems, site, chain)
+        return _load(path, problems, site, chain, budget if budget is not None else _Budget())
     finally:
         if site is not None:
             _note_site(problems, start, path, site)
 
 
-def _load(path: Path, problems: list[Problem], site: Site | None, chain: tuple[Path, ...]) -> Document | None:
+def _load(path: Path, problems: list[Problem], site: Site | None, chain: tuple[Path, ...],
+          budget: _Budget) -> Document | None:
     data, found = load_source(path)
     problems.extend(found)
     if data is None:
         return None
     top = Loc(path, 1, 1)
+    budget.nodes += count_nodes(data)
+    if budget.nodes > MAX_NODES:
+        where = f" (included from {site.loc} at {site.path})" if site is not None else ""
+        problems.append(Problem(top, "", f"the tree expands to more than {MAX_NODES} mappings, lists and values "
+                                         f"with this file{where}: files that include others several times "
+                                         "multiply; a tree needs far fewer"))
+        return None
     if not isinstance(data, YMap):
         problems.append(Problem(top, "", f"the file must be a mapping with version and root, "
                                          f"got {describe(data)}"))
@@ -79,20 +100,36 @@ def _load(path: Path, problems: list[Problem], site: Site | None, chain: tuple[P
     if not isinstance(name, str) or not name:
         problems.append(Problem(data.value_loc("name"), "name", f"expected a non-empty string, got {describe(name)}"))
         name = path.stem
+    elif (why := _display_name_problem(name)) is not None:
+        problems.append(Problem(data.value_loc("name"), "name", why))
+        name = path.stem
     values = _param_values(data, site, path, problems)
     if "root" not in data:
         problems.append(Problem(top, "", "missing required key 'root' (the tree's top node)"))
         return None
     root = _top_node(data, "root", site.root_path if site is not None else "root", "sequence: NAME", values,
-                     path, chain, problems)
+                     path, chain, problems, budget)
     if root is None:
         return None
     abort = None
     if data.get("abort") is not None:
-        abort = _top_node(data, "abort", "abort", "skill: Retract", values, path, chain, problems)
+        abort = _top_node(data, "abort", "abort", "skill: Retract", values, path, chain, problems, budget)
         if abort is None:
             return None
     return Document(path, name, root, abort) if ok else None
+
+
+def _display_name_problem(name: str) -> str | None:
+    """Why `name` cannot be a tree's display name (None when it can). It titles logs and the console and
+    starts the default recording's file name, so it holds no path: no '/' or '\\', no leading '.', and no
+    control characters."""
+    bad = sorted({c for c in name if c in "/\\" or not c.isprintable()})
+    if bad:
+        return (f"invalid tree name {name!r}: {', '.join(repr(c) for c in bad)} not allowed (the name starts "
+                "the recording's file name; it holds no path or control characters)")
+    if name.startswith("."):
+        return f"invalid tree name {name!r}: it must not start with '.' (the name starts the recording's file name)"
+    return None
 
 
 def _note_site(problems: list[Problem], start: int, path: Path, site: Site) -> None:
@@ -108,7 +145,7 @@ def _note_site(problems: list[Problem], start: int, path: Path, site: Site) -> N
 
 
 def _top_node(data: YMap, key: str, node_path: str, example: str, values: dict[str, Any] | None, path: Path,
-              chain: tuple[Path, ...], problems: list[Problem]) -> Any:
+              chain: tuple[Path, ...], problems: list[Problem], budget: _Budget) -> Any:
     """The top-level node under `key` (root or abort), substituted and include-expanded; None if unusable.
 
     `node_path` names the node in problems as validation will (`root`, or `root.children[3]<insert.yaml>`
@@ -121,7 +158,7 @@ def _top_node(data: YMap, key: str, node_path: str, example: str, values: dict[s
         return None
     if values is not None:
         node = _substitute(node, values, data.value_loc(key), node_path, problems)
-    return _expand(node, node_path, path, (*chain, path.resolve()), problems)
+    return _expand(node, node_path, path, (*chain, path.resolve()), problems, budget)
 
 
 def _check_version(data: YMap, path: Path, problems: list[Problem]) -> bool:
@@ -145,6 +182,11 @@ def _param_values(data: YMap, site: Site | None, path: Path, problems: list[Prob
         problems.append(Problem(data.value_loc("params"), "params",
                                 f"expected a mapping of substitution names to defaults, got {describe(declared)}"))
         return None
+    for key in declared:
+        if not _NAME.fullmatch(key):
+            problems.append(Problem(declared.key_loc(key), f"params.{key}",
+                                    f"invalid substitution name {key!r}: a name has only ASCII letters, digits "
+                                    "and '_', starting with a letter or '_' (written ${name})"))
     values: dict[str, Any] = dict(declared)
     given = site.params if site is not None and site.params is not None else YMap(Loc(path, 1, 1))
     for key, value in given.items():
@@ -193,23 +235,25 @@ def _substitute(value: Any, values: dict[str, Any], loc: Loc, path: str, problem
     return Unresolved(text) if undefined else text
 
 
-def _expand(node: Any, path: str, file: Path, chain: tuple[Path, ...], problems: list[Problem]) -> Any:
+def _expand(node: Any, path: str, file: Path, chain: tuple[Path, ...], problems: list[Problem],
+            budget: _Budget) -> Any:
     """Replace include nodes below (and at) `node` by the included roots; recurse into node positions."""
     if not isinstance(node, YMap):
         return node
     if "include" in node:
-        return _include(node, path, file, chain, problems)
+        return _include(node, path, file, chain, problems, budget)
     for key in ("children", "while"):
         items = node.get(key)
         if isinstance(items, YList):
             for i in range(len(items)):
-                items[i] = _expand(items[i], f"{path}.{key}[{i}]", file, chain, problems)
+                items[i] = _expand(items[i], f"{path}.{key}[{i}]", file, chain, problems, budget)
     if "child" in node:
-        node["child"] = _expand(node["child"], f"{path}.child", file, chain, problems)
+        node["child"] = _expand(node["child"], f"{path}.child", file, chain, problems, budget)
     return node
 
 
-def _include(node: YMap, path: str, file: Path, chain: tuple[Path, ...], problems: list[Problem]) -> Any:
+def _include(node: YMap, path: str, file: Path, chain: tuple[Path, ...], problems: list[Problem],
+             budget: _Budget) -> Any:
     for key in node:
         if key not in ("include", "name", "params"):
             hint = did_you_mean(key, ["name", "params"])
@@ -221,7 +265,7 @@ def _include(node: YMap, path: str, file: Path, chain: tuple[Path, ...], problem
     if not isinstance(target, str) or not target:
         problems.append(Problem(node.value_loc("include"), path,
                                 f"include: expected a file path, got {describe(target)}"))
-        return node
+        return None
     included = (file.parent / target)
     resolved = included.resolve()
     if resolved in chain:
@@ -242,7 +286,13 @@ def _include(node: YMap, path: str, file: Path, chain: tuple[Path, ...], problem
         problems.append(Problem(node.value_loc("params"), f"{path}.params",
                                 f"expected a mapping of substitutions, got {describe(params)}"))
         params = None
-    doc = load_document(included, problems, Site(path, node.value_loc("include"), target, params), chain)
+    budget.includes += 1
+    if budget.includes > MAX_INCLUDES:
+        problems.append(Problem(node.value_loc("include"), path,
+                                f"include {target!r}: the tree loads more than {MAX_INCLUDES} included files "
+                                "(counting every include of every included file); a tree needs far fewer"))
+        return None
+    doc = load_document(included, problems, Site(path, node.value_loc("include"), target, params), chain, budget)
     if doc is None:
         return None
     root = doc.root

@@ -43,7 +43,8 @@ def duplicate_names(subtrees: Sequence[NodeSpec]) -> list[Problem]:
             first = seen.setdefault(spec.name, spec)
             if first is spec:
                 continue
-            if first.loc == spec.loc:  # one file included twice: every node of it clashes; say so once
+            if first.loc == spec.loc and "<" in spec.path and _include_of(first.path) != _include_of(spec.path):
+                # one file included twice: every node of it clashes; say so once
                 names = repeated.setdefault((_include_of(first.path), _include_of(spec.path)), [])
                 names.append(spec.name)
                 if len(names) == 1:

@@ -87,9 +87,11 @@ def apply_overrides(tops: Sequence[YMap], overrides: Sequence[str], registry: Re
         target: YMap = raw
         if is_params:
             params = raw.get("params")
-            if not isinstance(params, YMap):
+            if params is None:
                 params = YMap(loc)
                 raw.set("params", params, loc)
+            elif not isinstance(params, YMap):
+                continue  # the malformed `params:` is reported by validation; an override does not repair it
             target = params
         target.set(item.param, item.value, target.value_loc(item.param) if item.param in target else loc)
         target.notes[item.param] = text

@@ -10,6 +10,8 @@ the recursive YAML composer sees them, so a hostile file gives a message, never 
 
 from __future__ import annotations
 
+import copy
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -126,6 +128,19 @@ def describe(value: Any) -> str:
     return short_repr(value)
 
 
+def count_nodes(value: Any) -> int:
+    """How many mappings, lists and scalars `value` holds, itself included (no recursion)."""
+    count, stack = 0, [value]
+    while stack:
+        item = stack.pop()
+        count += 1
+        if isinstance(item, dict):
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+    return count
+
+
 def loc_of(value: Any, fallback: Loc) -> Loc:
     """The location a located value carries, else `fallback`."""
     return value.loc if isinstance(value, YMap | YList) else fallback
@@ -134,6 +149,42 @@ def loc_of(value: Any, fallback: Loc) -> Loc:
 def _mark_loc(path: Path, mark: Any) -> Loc:
     """A PyYAML mark (0-based; None when the parser has none) as a 1-based Loc in `path`."""
     return Loc(path, mark.line + 1, mark.column + 1) if mark is not None else Loc(path, 1, 1)
+
+
+class _TreeLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading floats as YAML 1.2 does: `5e-2` and `1e3` are numbers (YAML 1.1, which
+    PyYAML follows, wants a dot and a signed exponent, so a researcher's `5e-2` came back as text); an
+    alias gives a shallow copy of the node it names, marked where the alias is written (`alias_mark`), so
+    a problem about the copy points at the alias, not at the anchor."""
+
+    def compose_node(self, parent: yaml.Node | None, index: int) -> yaml.Node | None:
+        if not self.check_event(yaml.AliasEvent):
+            return super().compose_node(parent, index)
+        mark = self.peek_event().start_mark
+        node = super().compose_node(parent, index)
+        if node is None:
+            return None
+        alias = copy.copy(node)
+        alias.start_mark = mark
+        setattr(alias, "alias_mark", mark)  # noqa: B010 (a yaml.Node has no such attribute to declare)
+        return alias
+
+
+_TreeLoader.yaml_implicit_resolvers = {
+    first: [(tag, regex) for tag, regex in resolvers if tag != "tag:yaml.org,2002:float"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_TreeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?(?:[0-9][0-9_]*)[eE][-+]?[0-9]+
+                |\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
 
 
 class _Refused(Exception):
@@ -151,7 +202,7 @@ def _check_shape(text: str, path: Path) -> None:
         _Refused: at the alias, or at the collection that opens level MAX_DEPTH + 1.
         yaml.YAMLError: a syntax error (reported by the caller like any other).
     """
-    loader = yaml.SafeLoader(text)
+    loader = _TreeLoader(text)
     try:
         open_anchors: list[str | None] = []  # one per open collection, outermost first
         while loader.check_event():
@@ -181,11 +232,21 @@ class _Converter:
         self.problems: list[Problem] = []
         self._depth = 0
         self._nodes = 0
+        self._alias_loc: Loc | None = None
 
     def loc(self, node: yaml.Node) -> Loc:
+        if self._alias_loc is not None:
+            return self._alias_loc
         return _mark_loc(self.path, node.start_mark)
 
     def convert(self, node: yaml.Node) -> Any:
+        alias_mark = getattr(node, "alias_mark", None)
+        if alias_mark is not None and self._alias_loc is None:
+            self._alias_loc = _mark_loc(self.path, alias_mark)  # a copy's contents are written at the alias
+            try:
+                return self.convert(node)
+            finally:
+                self._alias_loc = None
         self._nodes += 1
         if self._nodes > MAX_NODES:
             raise _Refused(Problem(self.loc(node), "",
@@ -206,19 +267,26 @@ class _Converter:
 
     def _convert_collection(self, node: yaml.CollectionNode) -> YMap | YList:
         if isinstance(node, yaml.MappingNode):
-            self.loader.flatten_mapping(node)  # resolves YAML merge keys (<<)
+            written = sum(1 for key_node, _ in node.value if key_node.tag != "tag:yaml.org,2002:merge")
+            self.loader.flatten_mapping(node)  # resolves YAML merge keys (<<): merged pairs come first
+            merged_until = len(node.value) - written
             out = YMap(self.loc(node))
-            for key_node, value_node in node.value:
+            from_merge: set[str] = set()  # keys whose value a `<<` gave: a later pair may replace it
+            for i, (key_node, value_node) in enumerate(node.value):
                 key = self.convert(key_node)
                 if not isinstance(key, str):
                     self.problems.append(Problem(self.loc(key_node), "",
                                                  f"mapping keys must be strings, got {key!r}"))
                     key = str(key)
-                if key in out:
+                if key in out and key not in from_merge:
                     first = out.key_locs[key]
                     self.problems.append(Problem(self.loc(key_node), "",
                                                  f"duplicate key {key!r} (first at line {first.line})"))
                     continue
+                if i < merged_until:
+                    from_merge.add(key)
+                else:
+                    from_merge.discard(key)
                 out[key] = self.convert(value_node)
                 out.key_locs[key] = self.loc(key_node)
                 out.value_locs[key] = self.loc(value_node)
@@ -236,14 +304,19 @@ def parse_text(text: str, path: Path) -> tuple[Any, list[Problem]]:
     Never raises for bad input: syntax errors, alias cycles, excessive nesting and (as a last resort) a
     RecursionError all come back as a single Problem.
     """
-    loader = yaml.SafeLoader(text)
+    loader: _TreeLoader | None = None
     try:
+        loader = _TreeLoader(text)  # its reader refuses control characters at once: inside the try
         _check_shape(text, path)
         node = loader.get_single_node()
         if node is None:
             return None, [Problem(Loc(path, 1, 1), "", "the file is empty; expected a mapping with version and root")]
         converter = _Converter(path, loader)
         return converter.convert(node), converter.problems
+    except yaml.reader.ReaderError as exc:
+        return None, [Problem(_position_loc(path, text, exc.position), "",
+                              f"unacceptable character {_char_name(exc.character)} ({exc.reason}); a tree "
+                              "file is printable text")]
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         loc = Loc(path, mark.line + 1, mark.column + 1) if mark is not None else Loc(path, 1, 1)
@@ -257,13 +330,26 @@ def parse_text(text: str, path: Path) -> tuple[Any, list[Problem]]:
         return None, [Problem(Loc(path, 1, 1), "", "the file nests too deeply to read (Python's recursion "
                                                    f"limit); keep it under {MAX_DEPTH} levels")]
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
+
+
+def _position_loc(path: Path, text: str, position: int) -> Loc:
+    """The 1-based line and column of character `position` of `text`."""
+    before = text[:position]
+    return Loc(path, before.count("\n") + 1, position - (before.rfind("\n") + 1) + 1)
+
+
+def _char_name(character: int | str) -> str:
+    """`#x0007` for a character PyYAML's reader refused (it gives a code point or, for bad bytes, an int)."""
+    code = ord(character) if isinstance(character, str) else int(character)
+    return f"#x{code:04x}"
 
 
 def parse_scalar(text: str) -> Any:
     """Parse `text` as a YAML value (for --set VALUE): `30` → 30, `0.5` → 0.5, `true` → True, `abc` → 'abc'."""
     try:
-        return yaml.safe_load(text) if text.strip() else text
+        return yaml.load(text, Loader=_TreeLoader) if text.strip() else text
     except yaml.YAMLError:
         return text
 

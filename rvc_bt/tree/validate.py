@@ -268,7 +268,7 @@ class Validator:
         name = raw.get("name", snake_case(type_name))
         if not isinstance(name, str) or not name:
             self.add(raw.value_loc("name"), f"{path}.name", f"expected a non-empty node name, got {describe(name)}")
-            name = snake_case(type_name)
+            name = f"<{kind.key} at {raw.loc.line}:{raw.loc.col}>"  # reported: no false duplicate follows
         elif "name" in raw:
             self._check_name(name, raw.value_loc("name"), f"{path}.name")
         else:
@@ -328,6 +328,11 @@ class Validator:
             self.add(raw.key_loc("selected"), f"{path}.selected",
                      f"'selected' is only used with policy success_on_selected, not {fields.policy}"
                      + set_note("policy", "selected"))
+        if fields.policy == "success_on_one" and fields.synchronise:
+            # py_trees' SuccessOnOne takes no synchronise: it would be dropped without a word.
+            self.add(raw.key_loc("synchronise"), f"{path}.synchronise",
+                     "'synchronise' is only used with policy success_on_all or success_on_selected, not "
+                     "success_on_one" + set_note("policy", "synchronise"))
 
     def _check_name(self, name: str, loc: Loc, path: str, hint: str = "") -> None:
         if isinstance(name, Unresolved):
