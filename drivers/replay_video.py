@@ -68,7 +68,10 @@ class VideoReplay:
         self.config = config
         self.published = 0
         self.loops = 0
-        cap = self._open()
+        try:
+            cap = self._open()
+        except DeviceError as exc:  # the file given is no video OpenCV can read: bad input, before anything runs
+            raise UsageError(f"{exc} (not a video file, or a codec this OpenCV lacks)") from exc
         try:
             file_fps = float(cap.get(cv2.CAP_PROP_FPS))
             self.size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))

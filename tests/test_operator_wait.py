@@ -142,3 +142,9 @@ def test_the_pickers_goal_is_kept_as_it_is() -> None:
     skill.initialise()
     assert skill.update() == Status.SUCCESS
     assert skill.context.shared["goal_px"] == [320.0, 240.0] and "goal_given_px" not in skill.context.shared
+
+
+def test_a_fractional_budget_is_named_as_given() -> None:
+    outcome, _ = _run(wait_ticks=1, max_duration_s=1.5)
+    assert outcome.status == "timeout"
+    assert outcome.reason == "time budget of 1.5 s spent"  # it read "2 s" (rounded with :.0f)

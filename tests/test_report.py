@@ -336,3 +336,59 @@ def test_two_protocols_get_statistics_each(recorded: tuple[Path, dict], recorded
         "result)"]
     assert "variant cannulation.yaml (2 trials, seeds [5, 5]):" in proc.stdout
     assert all(row["seed"] == 5 and row["variant"] for row in summary["trials"])
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "rvc_bt.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_a_recording_cut_inside_its_index_keeps_every_message(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+    data = recorded[0].read_bytes()
+    whole = read_recording(recorded[0])
+    for cut_bytes in (10, 7):  # inside the footer's CRC; after the footer, inside the closing magic
+        cut = tmp_path / f"minus{cut_bytes}.mcap"
+        cut.write_bytes(data[:-cut_bytes])
+        rec = read_recording(cut)  # raised struct.error before
+        assert rec.complete == (cut_bytes == 7) and not rec.corrupt  # the footer itself was read: all is there
+        assert rec.count("/rvc/robot/state") == whole.count("/rvc/robot/state")
+        proc = _cli("replay", str(cut), "--at", "1")
+        assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        assert ("was cut short" in proc.stdout) == (cut_bytes == 10)
+
+
+def test_a_damaged_chunk_is_reported_as_corrupt(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+    data = bytearray(recorded[0].read_bytes())
+    start = len(data) // 3
+    data[start:start + 2000] = bytes(255 - b for b in data[start:start + 2000])
+    damaged = tmp_path / "flip.mcap"
+    damaged.write_bytes(bytes(data))
+    rec = read_recording(damaged)  # read as complete and intact before
+    assert not rec.complete and rec.corrupt and "crc" in rec.problem.lower()
+    assert rec.count("/rvc/robot/state") < read_recording(recorded[0]).count("/rvc/robot/state")
+    proc = _cli("report", str(damaged), "--out", str(tmp_path / "r"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "flip.mcap is corrupt (crc validation failed" in proc.stdout
+
+
+def test_the_complete_copy_of_a_trial_is_the_one_reported(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+    path = recorded[0]
+    half = tmp_path / "half.mcap"
+    half.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # the same trial id, cut short
+    for order in ((half, path), (path, half)):
+        out = tmp_path / f"r{order[0].stem}"
+        proc = _cli("report", *map(str, order), "--out", str(out))
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["duplicates"] == [str(half)] and summary["incomplete"] == [], summary
+        assert [row["duration_s"] for row in summary["trials"]] == [pytest.approx(recorded[1]["duration_s"],
+                                                                                   abs=0.05)]
+
+
+def test_a_folder_is_called_a_folder(tmp_path: Path) -> None:
+    folder = tmp_path / "dir.mcap"
+    folder.mkdir()
+    for args in (("replay", str(folder), "--at", "1"), ("report", str(folder), "--out", str(tmp_path / "r"))):
+        proc = _cli(*args)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert "folder" in proc.stderr and "no such" not in proc.stderr, proc.stderr

@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
 
 from rvc_bt.commands._arg_checks import positive_finite
 from rvc_bt.errors import UsageError
 from rvc_bt.transport.session import TransportConfig, add_transport_arguments
+
+if TYPE_CHECKING:
+    from rvc_bt.recording.reader import Recording
+
+_T = TypeVar("_T")
 
 NAME = "replay"
 MAX_STEP_PRINTS = 100_000  # --step prints the tree this many times at most (a typo such as 1e-9 would never end)
@@ -40,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--at {t}: expected a finite time in seconds, at or after 0 (the trial's start)")
     rec = read_recording(args.recording)
     if not rec.complete:
-        print(f"note: {args.recording} was cut short; replaying up to its last flushed data")
+        print(f"note: {args.recording} {rec.shortfall}; replaying up to its last readable data")
     times = list(args.at)
     if args.step is not None:
         n = int(rec.duration_s / args.step) + 1
@@ -51,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     if times:
         end_s = rec.duration_s
         for t in sorted(times):
-            snap = tree_at(rec, t)
+            snap = _readable(rec, functools.partial(tree_at, rec, t))
             print(f"--- t = {t:.2f} s ---")
             if t > end_s + 1e-9:
                 print(f"(t is past the end of the recording, {end_s:.1f} s: showing the last tree)")
@@ -59,10 +67,20 @@ def run(args: argparse.Namespace) -> int:
         return 0
     session = open_session(TransportConfig.from_args(args))
     try:
-        counts = republish(rec, session, Keys(args.ns), threading.Event(), args.speed, wait_for_subscriber_s=2.0)
+        counts = _readable(rec, lambda: republish(rec, session, Keys(args.ns), threading.Event(), args.speed,
+                                                  wait_for_subscriber_s=2.0))
     except KeyboardInterrupt:
         return 0
     finally:
         session.close()
     print(f"republished {counts['frame']} frames, {counts['state']} states, {counts['snapshot']} snapshots")
     return 0
+
+
+def _readable(rec: Recording, work: Callable[[], _T]) -> _T:
+    """`work()` on `rec`; a message without the fields this version reads is a usage error naming the file."""
+    try:
+        return work()
+    except (KeyError, TypeError, IndexError) as exc:
+        raise UsageError(f"recording {str(rec.path)!r}: a message does not have the fields this version of "
+                         f"rvc-bt reads ({type(exc).__name__}: {exc})") from exc

@@ -52,6 +52,9 @@ def _stats_line(key: str, stat: dict[str, Any] | None) -> str:
 def run(args: argparse.Namespace) -> int:
     from rvc_bt.report.build import build_report
 
+    folders = [str(p) for p in args.recordings if p.is_dir()]
+    if folders:
+        raise UsageError(f"report: folder(s), not recordings: {', '.join(folders)} (expected .mcap files)")
     missing = [str(p) for p in args.recordings if not p.is_file()]
     if missing:
         raise UsageError(f"report: no such recording(s): {', '.join(missing)}")
@@ -73,8 +76,8 @@ def run(args: argparse.Namespace) -> int:
     print("duration: from the first state to the end of the tree, as rvc-bt run reports it "
           "(the abort policy's time apart)")
     for path in summary["incomplete"]:
-        print(f"note: {path} was cut short (no footer: still being written, or its run crashed); plotted up to "
-              f"its last flushed data, its duration left out of the statistics (only a lower bound)")
+        print(f"note: {path} {summary['shortfalls'][path]}; plotted up to its last readable data, its duration "
+              f"left out of the statistics (only a lower bound)")
     for path in summary.get("duplicates", []):
         print(f"note: {path} is a recording already given (the same file or trial): counted once")
     print(f"wrote {len(summary['files'])} figures to {args.out}")

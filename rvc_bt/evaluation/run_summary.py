@@ -95,9 +95,10 @@ def summarize_run(truth: TruthMonitor, shared: dict[str, Any], px_per_mm: float)
     out: dict[str, Any] = {"xy_error_um": None, "contact_overshoot_um": None, "puncture_overshoot_um": None}
     goal = shared.get("goal_px")
     contact = truth.first_event("contact")
-    if goal is not None:
-        # Where the needle landed (the true first contact); without contact, where navigation left it.
-        when = contact["stamp_s"] if contact else shared.get("navigated_stamp_s", math.inf)
+    # Where the needle landed (the true first contact); without contact, where navigation left it; a trial
+    # stopped before either has none (the last record would be after the abort's retract, far off).
+    when = contact["stamp_s"] if contact else shared.get("navigated_stamp_s")
+    if goal is not None and when is not None:
         rec = truth.record_at(when)
         if rec is not None and rec.get("tip_px") is not None:
             error_px = float(np.hypot(rec["tip_px"][0] - goal[0], rec["tip_px"][1] - goal[1]))

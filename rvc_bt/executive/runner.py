@@ -190,7 +190,7 @@ class Executive:
                     outcome = f"failed ({self.abort_root.feedback_message or 'see the snapshot'})"
                     break
                 if state.stamp_s - start > self.abort_budget_s:
-                    outcome = f"stopped after {self.abort_budget_s:.0f} s"
+                    outcome = f"stopped after {self.abort_budget_s:g} s"
                     break
         except KeyboardInterrupt:
             outcome = "interrupted"
@@ -291,7 +291,7 @@ class _Budget:
         return self.used_s > self.max_duration_s
 
     def describe(self) -> str:
-        text = f"time budget of {self.max_duration_s:.0f} s spent"
+        text = f"time budget of {self.max_duration_s:g} s spent"
         if self.operator_wait_s > 0.0:
             text += f" (not counting {self.operator_wait_s:.1f} s waiting for a goal)"
         return text

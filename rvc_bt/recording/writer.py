@@ -2,7 +2,8 @@
 
 `TrialRecorder` subscribes on the executive's Zenoh session to frames, tree snapshots, the e-stop and (with
 the simulator) the truth key, and takes state, command and entries from the executive's `on_tick` hook.
-Every log time is the trial clock: the stamp of the latest robot state (simulated seconds in lockstep). All
+A message that carries a device stamp is logged at it (states, frames, truth, snapshots, events); log lines
+and e-stops at the latest robot state's stamp (simulated seconds in lockstep: one trial clock). All
 writing happens on one background thread fed by a queue, so neither the Zenoh threads nor the control loop
 wait on JPEG encoding or the disk. The file is flushed (chunk closed and written) every `flush_period_s`,
 so a crash, a SIGKILL or a lost device leaves a readable file with everything up to the last flush;
