@@ -109,8 +109,7 @@ def _run(args: argparse.Namespace, stop: threading.Event) -> int:
         try:
             publisher = CameraPublisher(session, keys, camera, jpeg_quality=args.jpeg_quality,
                                         backoff=backoff, max_rate_hz=args.max_rate_hz, loop=args.loop)
-            _ready("camera", keys)
-            publisher.run(stop)
+            publisher.run(stop, on_ready=lambda: _ready("camera", keys))  # ready once the source is open
         finally:
             session.close()
         return EXIT_OK

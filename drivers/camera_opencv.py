@@ -137,7 +137,7 @@ def load_px_per_mm(px_per_mm: float | None, calibration: Path | None) -> float:
         data = json.loads(Path(calibration).read_text())
     except FileNotFoundError:
         raise UsageError(f"calibration file {str(calibration)!r}: not found") from None
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: not JSON, or not UTF-8 text
         raise UsageError(f"calibration file {str(calibration)!r}: not readable JSON: {exc}") from exc
     value = data.get("px_per_mm") if isinstance(data, dict) else None
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
@@ -360,9 +360,11 @@ class CameraPublisher:
             return 1.0 / self._file_rate_hz()
         return 1.0 / self.max_rate_hz if self.max_rate_hz else 0.0
 
-    def run(self, stop: threading.Event, max_frames: int | None = None) -> int:
+    def run(self, stop: threading.Event, max_frames: int | None = None,
+            on_ready: Callable[[], None] | None = None) -> int:
         """Publish until `stop` is set, `max_frames` are out, or a file source ends (without `loop`);
-        blocks. Returns the frames published.
+        blocks. Returns the frames published. `on_ready` runs once the source is open and camera info is
+        served (the driver prints its `ready` line then, not before a source that may not exist).
 
         A bad frame (see the module) is counted in `bad_frames` and skipped; it never ends the run.
 
@@ -373,6 +375,8 @@ class CameraPublisher:
         self.camera.connect()
         queryable = serve(self.session, self.keys.camera_info, self.camera_info)
         publisher = TypedPublisher(self.session, self.keys.frame)
+        if on_ready is not None:
+            on_ready()
         period_s = self._period_s()
         next_s = time.monotonic()
         try:

@@ -47,6 +47,8 @@ class VideoReplayConfig:
         if Path(self.path).suffix.lower() == ".mcap":
             raise UsageError(f"replay: {str(self.path)!r} is an rvc-bt recording (MCAP), not a video file: "
                              f"republish it with `rvc-bt replay {self.path}`")
+        if Path(self.path).is_dir():
+            raise UsageError(f"replay: {str(self.path)!r} is a folder, not a video file")
         if not Path(self.path).is_file():
             raise UsageError(f"replay: video file {str(self.path)!r} not found")
         if not (math.isfinite(self.px_per_mm) and self.px_per_mm > 0):
@@ -104,7 +106,7 @@ class VideoReplay:
         publisher = TypedPublisher(self.session, self.keys.frame)
         cap = self._open()
         if self.config.wait_for_subscriber_s > 0 and not publisher.wait_for_subscribers(
-                self.config.wait_for_subscriber_s):
+                self.config.wait_for_subscriber_s, stop) and not stop.is_set():
             _log.warning("replay: no subscriber yet, starting anyway", key=self.keys.frame,
                          waited_s=self.config.wait_for_subscriber_s)
         start_s = time.monotonic()

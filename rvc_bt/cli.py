@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import re
 import sys
@@ -90,6 +91,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_FAILED
     except KeyboardInterrupt:
         sys.stderr.write(f"rvc-bt {args.command}: interrupted\n")
+        return EXIT_FAILED
+    except BrokenPipeError:  # `rvc-bt show ... | head`: the reader left; stop quietly, as a shell tool does
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the exit's own flush of stdout does not raise again
         return EXIT_FAILED
 
 

@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from rvc_bt.cli import take_negative_values
-from rvc_bt.commands.sim import DEFAULT_LISTEN, HELP, add_arguments, parse_motion
+from rvc_bt.commands.sim import DEFAULT_LISTEN, HELP, add_arguments, check_flags, parse_motion
 from rvc_bt.errors import RvcError, UsageError
 from rvc_bt.log import configure_logging
 from rvc_bt.opencv_threads import limit_opencv_threads
@@ -28,6 +28,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sim.motion import EyeMotion
         from sim.server import SimConfig, serve_forever
 
+        check_flags(args)
         amplitude_m, freq_hz = parse_motion(args.motion) if args.motion else (0.0, 0.0)
         transport = TransportConfig.from_args(args)
         if not transport.listen and not transport.connect and transport.config_file is None:

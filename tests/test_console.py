@@ -178,6 +178,8 @@ def test_goal_post_publishes_a_goal_and_bad_goals_are_refused(attached) -> None:
         assert wait_until(lambda: bool(got), 5.0)
         assert (got[0].u_px, got[0].v_px, got[0].source) == (401.25, 233.5, "console")
         for body, words in [({"u_px": 700, "v_px": 10}, "off the 640x480 image"),
+                            ({"u_px": -50, "v_px": 3}, "off the 640x480 image"),
+                            ({"u_px": 10**400, "v_px": 3}, "expected a finite number of pixels"),
                             ({"u_px": "1", "v_px": 2}, "'u_px'"), ({"v_px": 2}, "'u_px'"), ([1, 2], "JSON object")]:
             status, reply = _post(console.url + "api/goal", body)
             assert status == 400 and words in reply["error"], (body, reply)

@@ -237,6 +237,22 @@ def test_camera_driver_with_a_bad_source_exits_with_a_device_error(listener: tup
     proc = subprocess.run([*_python_m(), "camera", "--source", missing, "--px-per-mm", "1", "--connect", ep],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1 and missing in proc.stderr
+    assert '"ready"' not in proc.stdout  # a launcher waiting for it must not start against no camera
+
+
+def test_replay_waiting_for_a_subscriber_stops_on_sigterm(video: Path, listener: tuple[zenoh.Session, str]) -> None:
+    _, ep = listener
+    args = ["drivers", "replay", str(video), "--px-per-mm", "100", "--wait-subscriber-s", "60", "--connect", ep,
+            "--ns", "nobody"]
+    with child_python(args, module=True) as proc:
+        wait_for_line(proc, '"ready"', timeout_s=20.0)
+        start = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10.0)  # it waited out the whole --wait-subscriber-s before
+        waited_s = time.monotonic() - start
+        _, stderr = stop_process(proc)
+    assert proc.returncode == 0, stderr[-2000:]
+    assert waited_s < 10.0 and "starting anyway" not in stderr
 
 
 def test_driver_usage_errors_exit_2(tmp_path: Path) -> None:

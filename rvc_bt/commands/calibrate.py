@@ -1,6 +1,7 @@
 """`rvc-bt calibrate`: fit the camera–robot map by moving the needle through a grid at working height.
 
-Starts the simulator (a child process, lockstep) unless `--connect EP` names a running lockstep device,
+Starts the simulator (a child process, lockstep) unless `--connect EP` (or `--zenoh-config F`, with
+`--ns` like every networked command) names a running lockstep device,
 learns the robot description and camera info from their queryables, runs `CalibrationRoutine` (MPC on the
 plane Z = working height, tip tracked in each frame) and writes the calibration JSON to `--out`. It talks
 to the device as the executive does (`DeviceLink`: robot state, frames, commands; never the simulator's
@@ -31,7 +32,7 @@ from rvc_bt.skills.calibrate import CalibrateParams
 from rvc_bt.summary_file import write_summary
 from rvc_bt.transport.codec import CameraInfo
 from rvc_bt.transport.frame_timing import frame_due
-from rvc_bt.transport.session import TransportConfig
+from rvc_bt.transport.session import TransportConfig, add_transport_arguments
 from rvc_bt.tree.messages import bound_phrase
 
 NAME = "calibrate"
@@ -48,8 +49,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--check", type=Path, default=None, metavar="F",
                         help="only check that F fits the camera (size, px/mm); write nothing")
     parser.add_argument("--seed", type=int, default=0, help="eye seed of the embedded simulator")
-    parser.add_argument("--connect", action="append", default=[], metavar="EP",
-                        help="a running lockstep device (Zenoh endpoint) instead of the embedded simulator")
     parser.add_argument("--working-height-mm", type=float, default=0.3,
                         help="tip height of the grid (mm, 0.15..3)")
     parser.add_argument("--extent-mm", type=float, default=0.8, help="grid half extent (mm, above 0.05, at most 2)")
@@ -57,6 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-residual-px", type=float, default=0.5,
                         help="residual above this fails (exit 1; above 0, at most 10)")
     parser.add_argument("--json", type=Path, help="write a summary as JSON to this file")
+    # --connect EP (or --zenoh-config F): a running lockstep device instead of the embedded simulator
+    add_transport_arguments(parser)
 
 
 def calibration_params(args: argparse.Namespace) -> CalibrateParams:
@@ -111,14 +112,15 @@ def run(args: argparse.Namespace) -> int:
         writable_file("--out", args.out)
     if args.json:
         writable_file("--json", args.json)
+    transport = TransportConfig.from_args(args)  # a bad --ns or endpoint fails here, before anything starts
     proc: subprocess.Popen[str] | None = None
-    endpoints = list(args.connect)
-    if not endpoints:
-        endpoints = [free_loopback_endpoint()]
-        proc = start_simulator(["--seed", str(args.seed), "--listen", endpoints[0]])
+    if not (transport.connect or transport.config_file):
+        endpoint = free_loopback_endpoint()
+        proc = start_simulator(["--seed", str(args.seed), "--listen", endpoint, "--ns", transport.ns])
+        transport = TransportConfig(connect=(endpoint,), listen=transport.listen, ns=transport.ns)
     link: DeviceLink | None = None
     try:
-        link = DeviceLink(TransportConfig(connect=tuple(endpoints)))
+        link = DeviceLink(transport)
         info = link.fetch_info(STATE_TIMEOUT_S)
         camera = info.camera
         if args.check is not None:

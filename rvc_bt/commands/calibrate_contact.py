@@ -20,7 +20,8 @@ HELP = "choose the NCC contact threshold gamma from recorded (or generated) lowe
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recordings", nargs="*", type=Path, metavar="RECORDING",
-                        help="trace files written by --save (none: generate runs in the simulator)")
+                        help="JSON trace files written by --save, not .mcap trial recordings "
+                             "(none: generate runs in the simulator)")
     parser.add_argument("--runs", type=int, default=14, help="lowerings to generate when no recording is given")
     parser.add_argument("--seed", type=int, default=0, help="first eye seed of generated runs")
     parser.add_argument("--within-um", type=float, default=10.0,

@@ -15,7 +15,7 @@ from rvc_bt.errors import UsageError
 from rvc_bt.evaluation.trial_summary import provenance, trial_summary, weights_used
 from rvc_bt.executive import interrupt
 from rvc_bt.summary_file import write_summary
-from rvc_bt.transport.session import TransportConfig, add_transport_arguments
+from rvc_bt.transport.session import TransportConfig, add_transport_arguments, ns_flag
 
 NAME = "run"
 HELP = "run a procedure tree (embedded simulator by default)"
@@ -76,11 +76,14 @@ def _check_flags(args: argparse.Namespace) -> None:
     if args.seed is not None:
         int_at_least("--seed", args.seed, 0)  # the simulator's eye generator takes non-negative seeds only
     positive_finite("--max-duration", args.max_duration)
+    ns_flag(args)  # the embedded simulator would refuse it unseen ("did not become ready")
     if args.motion is not None:
         parse_motion(args.motion)
         if args.connect or args.zenoh_config:  # the eye is the external simulator's: it would be ignored
             raise UsageError(f"--motion {args.motion}: eye motion belongs to the simulator; with --connect start "
                              f"it as `rvc-bt sim --motion {args.motion}`")
+    if args.console is not None and not 0 <= args.console <= 65535:
+        raise UsageError(f"--console {args.console}: expected a port 0..65535 (0: any free port)")
     if args.keep_console and args.console is None:
         raise UsageError("--keep-console: keeps the console of --console PORT open after the trial; "
                          "add --console PORT (or leave --keep-console out)")
@@ -146,7 +149,8 @@ def run(args: argparse.Namespace) -> int:
 
         if not options.listen:
             options.listen = (free_loopback_endpoint(),)
-        console = Console(TransportConfig(connect=options.listen[:1], ns=args.ns), port=args.console).start()
+        console = Console(TransportConfig(connect=options.listen[:1], ns=args.ns), port=args.console,
+                          flag="--console").start()
         print(f"console: {console.url}", flush=True)
     summary: dict[str, Any] = {}
     try:

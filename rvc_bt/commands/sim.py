@@ -10,8 +10,9 @@ import argparse
 import os
 import sys
 
+from rvc_bt.commands._arg_checks import int_at_least
 from rvc_bt.errors import UsageError
-from rvc_bt.transport.session import add_transport_arguments
+from rvc_bt.transport.session import add_transport_arguments, ns_flag
 
 NAME = "sim"
 HELP = "run the simulated eye, robot and microscope on Zenoh (lockstep by default)"
@@ -67,9 +68,16 @@ def sim_argv(args: argparse.Namespace) -> list[str]:
     return argv
 
 
-def run(args: argparse.Namespace) -> int:
+def check_flags(args: argparse.Namespace) -> None:
+    """Refuse bad flag values with a UsageError naming the flag, before a simulator starts."""
+    int_at_least("--seed", args.seed, 0)  # the eye generator takes non-negative seeds only
     if args.motion:
-        parse_motion(args.motion)  # fail here, with exit code 2, before starting anything
+        parse_motion(args.motion)
+    ns_flag(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    check_flags(args)  # fail here, with exit code 2, before starting anything
     argv = [sys.executable, "-m", "sim", *sim_argv(args)]
     sys.stdout.flush()
     sys.stderr.flush()

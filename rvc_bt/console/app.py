@@ -14,23 +14,24 @@ from rvc_bt.transport.session import TransportConfig
 
 
 class Console:
-    """Attach to the trial described by `config` and serve the page on 127.0.0.1:`port` (0: any free port).
+    """Attach to the trial described by `config` and serve the page on 127.0.0.1:`port` (0: any free port);
+    `flag` is the option the port came from, for messages (`--port`; `run` passes `--console`).
 
     Raises:
         UsageError: the port is taken or not allowed (or a transport flag is bad).
         DeviceError: Zenoh would not open.
     """
 
-    def __init__(self, config: TransportConfig, port: int = 8080) -> None:
+    def __init__(self, config: TransportConfig, port: int = 8080, flag: str = "--port") -> None:
         if not 0 <= port <= 65535:
-            raise UsageError(f"--port {port}: expected 0..65535")
+            raise UsageError(f"{flag} {port}: expected 0..65535")
         self.state = ConsoleState()
         self.bridge = ConsoleBridge(config, self.state)
         try:
             self.server = ConsoleServer(port, self.state, self.bridge)
         except OSError as exc:
             self.bridge.close()
-            raise UsageError(f"--port {port}: cannot serve on 127.0.0.1:{port}: {exc.strerror or exc}") from exc
+            raise UsageError(f"{flag} {port}: cannot serve on 127.0.0.1:{port}: {exc.strerror or exc}") from exc
         self._thread: threading.Thread | None = None
 
     @property

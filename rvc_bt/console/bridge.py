@@ -52,11 +52,14 @@ class ConsoleBridge:
             self.state.on_snapshot(message.data)
 
     def publish_goal(self, u_px: float, v_px: float) -> Goal:
-        """Publish a goal pixel of the original frame; UsageError when it is not finite or off the image."""
+        """Publish a goal pixel of the original frame; UsageError when it is not finite, off the image, or
+        sent before any frame (the image's size is not known yet)."""
         if not (math.isfinite(u_px) and math.isfinite(v_px)):
             raise UsageError(f"goal ({u_px}, {v_px}) px: expected finite pixel coordinates")
         info = self.state.frame_info()
-        if info is not None and not (0 <= u_px <= info.width - 1 and 0 <= v_px <= info.height - 1):
+        if info is None:  # nothing to aim at yet, and no image size to check the goal against
+            raise UsageError(f"goal ({u_px:g}, {v_px:g}) px: no frame has arrived yet; pick the goal on the image")
+        if not (0 <= u_px <= info.width - 1 and 0 <= v_px <= info.height - 1):
             raise UsageError(f"goal ({u_px:g}, {v_px:g}) px: off the {info.width}x{info.height} image")
         goal = Goal(u_px=float(u_px), v_px=float(v_px), source=GOAL_SOURCE, stamp_s=time.time())
         self._goals.put(goal)

@@ -260,4 +260,8 @@ def _number(body: dict[str, Any], name: str) -> float:
     value = body.get(name)
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise UsageError(f"/api/goal: field {name!r}: expected a number of pixels, got {value!r}")
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an integer of hundreds of digits: no pixel, and no float either
+        raise UsageError(f"/api/goal: field {name!r}: expected a finite number of pixels, got an integer of "
+                         f"{len(str(abs(value)))} digits") from None

@@ -95,8 +95,10 @@ def load_traces(path: str | Path) -> list[ContactTrace]:
     p = Path(path)
     try:
         doc = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise UsageError(f"{p}: not a readable JSON recording: {exc}") from None
+    except (OSError, ValueError) as exc:  # ValueError: not JSON, or not UTF-8 text
+        hint = (" (an .mcap trial recording is not a contact trace: give the JSON trace file that "
+                "`rvc-bt calibrate-contact --save F` writes)") if p.suffix == ".mcap" else ""
+        raise UsageError(f"{p}: not a readable JSON recording: {exc}{hint}") from None
     if not isinstance(doc, dict) or doc.get("format") != TRACE_FORMAT:
         raise UsageError(f"{p}: expected a {TRACE_FORMAT!r} file (from rvc-bt calibrate-contact --save), got "
                          f"format {doc.get('format') if isinstance(doc, dict) else type(doc).__name__!r}")

@@ -127,7 +127,7 @@ class CameraRobotCalibration:
             doc = json.loads(p.read_text())
         except FileNotFoundError:
             raise UsageError(f"{p}: calibration file not found; run rvc-bt calibrate --out {p}") from None
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # ValueError: not JSON, or not UTF-8 text
             raise UsageError(f"{p}: not a readable JSON calibration file: {exc}") from None
         try:
             if doc.get("format") != FORMAT or doc.get("version") != VERSION:

@@ -66,8 +66,19 @@ class TransportConfig:
             connect=tuple(getattr(args, "connect", None) or ()),
             listen=tuple(getattr(args, "listen", None) or ()),
             config_file=Path(config_file) if config_file else None,
-            ns=getattr(args, "ns", None) or DEFAULT_NS,
+            ns=ns_flag(args),
         )
+
+
+def ns_flag(args: argparse.Namespace) -> str:
+    """The `--ns` value, checked (UsageError naming `--ns`); the default namespace when none was declared."""
+    ns = getattr(args, "ns", None)
+    if ns is None:
+        return DEFAULT_NS
+    try:
+        return validate_ns(ns)
+    except UsageError as exc:
+        raise UsageError(f"--ns: {exc}") from None
 
 
 def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
@@ -121,13 +132,18 @@ def open_session(config: TransportConfig) -> zenoh.Session:
     Does not block waiting for peers: an unreachable connect endpoint is retried by Zenoh in the background.
 
     Raises:
-        UsageError: a malformed endpoint, a missing or unparsable config file, a bad namespace.
-        DeviceError: Zenoh refused to open, e.g. a listen endpoint already in use.
+        UsageError: a malformed endpoint, a missing or unparsable config file, a bad namespace, a listen
+            endpoint already in use (another process holds the port: choose another --listen).
+        DeviceError: Zenoh refused to open for another reason.
     """
     zconf = build_zenoh_config(config)
     try:
         return zenoh.open(zconf)
     except zenoh.ZError as exc:
+        if "Address already in use" in str(exc):
+            where = ", ".join(config.listen) or f"the endpoints of {config.config_file}"
+            raise UsageError(f"--listen {where}: address already in use (another process holds the port; "
+                             "choose another --listen or stop that process)") from exc
         raise DeviceError(
             f"Zenoh session (connect={list(config.connect)}, listen={list(config.listen)}, "
             f"config_file={str(config.config_file) if config.config_file else None}) failed to open: {exc}"
