@@ -12,6 +12,7 @@ from typing import Any
 import cv2
 import numpy as np
 import py_trees
+import pytest
 from executive_fakes import N_JOINTS, Commands, Link, Step
 
 from rvc_bt.executive.robot_link import RobotLink
@@ -148,3 +149,45 @@ def test_a_fractional_budget_is_named_as_given() -> None:
     outcome, _ = _run(wait_ticks=1, max_duration_s=1.5)
     assert outcome.status == "timeout"
     assert outcome.reason == "time budget of 1.5 s spent"  # it read "2 s" (rounded with :.0f)
+
+
+def test_a_console_click_within_the_border_margin_is_refused_and_the_skill_keeps_waiting() -> None:
+    skill = _wait_skill(timeout_s=60.0)
+    skill.context.perception.frame = _one_vein_frame()
+    click = [Goal(u_px=630.0, v_px=249.0, source="console", stamp_s=1.0)]  # on the vein, 9 px from the border
+    skill.context.console_goal = lambda: click[0]
+    skill.initialise()
+    assert skill.update() == Status.RUNNING and skill.waiting_for_operator  # it failed the trial before
+    assert "within 20 px of its border" in skill.feedback_message, skill.feedback_message
+    click[0] = Goal(u_px=320.0, v_px=245.0, source="console", stamp_s=2.0)
+    assert skill.update() == Status.SUCCESS
+
+
+def test_a_goal_within_the_margin_is_refused_before_anything_moves() -> None:
+    from rvc_bt.errors import UsageError
+    from rvc_bt.executive.session import _check_goal
+
+    image = _one_vein_frame().image
+    with pytest.raises(UsageError, match="within 20 px of its border"):
+        _check_goal(image, 640, 480, (626.0, 249.0), False, "--goal 626,249", "click on a vein", 20.0)
+    _check_goal(image, 640, 480, (619.0, 249.0), False, "--goal 619,249", "click on a vein", 20.0)
+
+
+def test_a_signal_after_the_tick_loop_is_recorded_not_raised() -> None:
+    import os
+    import signal
+
+    from rvc_bt.executive import interrupt
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        interrupt.install()
+        interrupt.take()
+        interrupt.record_only()  # what run_trial does once Executive.run has returned
+        os.kill(os.getpid(), signal.SIGTERM)  # raised KeyboardInterrupt here, losing the trial's summary
+        time.sleep(0.05)
+        assert interrupt.take()  # the request is kept for whoever asks (`--keep-console` exits on it)
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+        interrupt._installed = False

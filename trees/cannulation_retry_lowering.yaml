@@ -34,6 +34,7 @@ root:
     - guard: insert_safely
       while:
         - {condition: RobotOK, name: robot_ok_insert}
+        - {condition: FrameFresh, name: frame_fresh_insert}
         - {condition: RCMWithin, name: rcm_insert}
         - {condition: InsertionWithin, name: depth_budget, params: {max_depth_um: 320}}
       child:

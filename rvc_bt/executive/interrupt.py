@@ -12,6 +12,7 @@ import signal
 import threading
 
 _requested = threading.Event()
+_installed = False  # whether install() set our handlers (tests and library callers keep Python's own)
 
 
 def request() -> None:
@@ -30,9 +31,29 @@ def take() -> bool:
 def install() -> None:
     """SIGINT and SIGTERM record a stop request and raise KeyboardInterrupt in the main thread."""
 
+    global _installed
+
     def handler(_signum: int, _frame: object) -> None:
         request()
         raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    _installed = True
+
+
+def record_only() -> None:
+    """Once the tick loop has ended: SIGINT and SIGTERM only record a stop request (`take()` sees it).
+
+    The trial's summary, its JSON and the recording's last messages are written after the loop; a signal
+    raised there lost the finished trial's result ("interrupted", exit 1). Does nothing unless `install()`
+    set the handlers, or off the main thread.
+    """
+    if not _installed or threading.current_thread() is not threading.main_thread():
+        return
+
+    def handler(_signum: int, _frame: object) -> None:
+        request()
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

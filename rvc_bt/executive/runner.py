@@ -114,6 +114,11 @@ class Executive:
                                        if n.feedback_message)
                     status, reason = "failure", detail or "the tree failed"
                     break
+                # A tree without a RobotOK guard running would go on after a reset. While a skill waits for the
+                # operator (a goal click) nothing moves: the e-stop stays latched, and the wait goes on.
+                if state.mode == "estopped" and not _waits_for_operator(self.root):
+                    status, reason = "failure", f"e-stop engaged (robot state seq {state.seq}): the trial stops here"
+                    break
                 if budget.spent(state.stamp_s, _waits_for_operator(self.root)):
                     status, reason = "timeout", budget.describe()
                     break

@@ -17,6 +17,7 @@ import numpy as np
 
 from rvc_bt.control.mpc import MpcSettings, RcmMpc
 from rvc_bt.errors import DeviceError, UsageError
+from rvc_bt.executive import interrupt
 from rvc_bt.executive.context import Context
 from rvc_bt.executive.device_link import DeviceLink
 from rvc_bt.executive.goal_picker import on_a_vein, pick_goal
@@ -57,12 +58,21 @@ def _holds_past_budget(tree: LoadedTree, max_duration_s: float) -> list[tuple[st
             if isinstance(node, Hold) and node.params.duration_s >= max_duration_s]
 
 
+def _goal_margin_px(tree: LoadedTree) -> float:
+    """The border margin the tree's WaitForGoal nodes refuse goals within (the widest; 0 with none)."""
+    from rvc_bt.skills.wait_for_goal import WaitForGoal
+
+    return max((float(n.params.margin_px) for n in tree.root.iterate() if isinstance(n, WaitForGoal)), default=0.0)
+
+
 def _check_goal(image: Any, width: int, height: int, goal: tuple[float, float], require_vein: bool,
-                what: str, fix: str) -> None:
-    """UsageError (before anything moves) for a goal off the image or, unless allowed, off the veins."""
+                what: str, fix: str, margin_px: float = 0.0) -> None:
+    """UsageError (before anything moves) for a goal off the image, within `margin_px` of its border (the
+    skill that takes the goal would fail the trial on it later), or, unless allowed, off the veins."""
     u, v = goal
-    if not (0 <= u < width and 0 <= v < height):
-        raise UsageError(f"{what}: off the {width}x{height} image")
+    if not (margin_px <= u <= width - 1 - margin_px and margin_px <= v <= height - 1 - margin_px):
+        near = f" (or within {margin_px:g} px of its border, WaitForGoal's margin_px)" if margin_px > 0 else ""
+        raise UsageError(f"{what}: off the {width}x{height} image{near}")
     if require_vein and not on_a_vein(image, goal):
         raise UsageError(f"{what}: not on a vein in the first frame (no vessel within 4 px); {fix}, or pass "
                          "--allow-off-vein for a deliberate target")
@@ -194,13 +204,14 @@ def run_trial(options: TrialOptions) -> TrialResult:
         if context.goal_px is not None and tree_goals:
             raise UsageError(f"--goal: node {tree_goals[0][0]!r} of the tree sets goal_px, which would win; drop "
                              f"one (or `--set {tree_goals[0][0]}.goal_px=[U,V]`)")
+        margin_px = _goal_margin_px(options.tree)
         for name, goal in tree_goals:
             _check_goal(frame.image, camera.width, camera.height, goal, options.require_vein,
-                        f"node {name!r}: goal_px {goal[0]:g},{goal[1]:g}", "set goal_px on a vein")
+                        f"node {name!r}: goal_px {goal[0]:g},{goal[1]:g}", "set goal_px on a vein", margin_px)
         if context.goal_px is not None:
             u, v = context.goal_px
             _check_goal(frame.image, camera.width, camera.height, context.goal_px, options.require_vein,
-                        f"--goal {u:g},{v:g}", "click on a vein")
+                        f"--goal {u:g},{v:g}", "click on a vein", margin_px)
         elif tree_goals:
             _log.info("goal_chosen", goal_px=[round(c, 1) for c in tree_goals[0][1]], source="tree",
                       node=tree_goals[0][0])
@@ -227,6 +238,7 @@ def run_trial(options: TrialOptions) -> TrialResult:
                               frame_rate_hz=camera.frame_rate_hz, lockstep=not options.realtime,
                               abort_root=options.tree.abort, on_tick=on_tick, on_state=PrepareMpc(mpc, robot))
         outcome = executive.run(options.max_duration_s)
+        interrupt.record_only()  # the trial has ended: a signal now must not cost its summary or recording
         metrics: dict[str, Any] = {}
         if truth is not None:
             from rvc_bt.evaluation.run_summary import summarize_run

@@ -46,6 +46,7 @@ class WaitForGoal(Skill):
         # Wall clock: a person clicks in real seconds, while a lockstep simulation runs ~10x faster.
         self._started_wall_s = time.monotonic()
         self._refused_click: tuple[tuple[float, float], float] | None = None  # (goal, stamp) of a miss
+        self._refused_why = ""  # why that click was refused: off the image (margin) or not on a vein
 
     def _on_image(self, goal: tuple[float, float]) -> str:
         cam = self.context.camera
@@ -71,9 +72,11 @@ class WaitForGoal(Skill):
         if console is not None and console.stamp_s >= 0 and goal is None:
             click = (console.u_px, console.v_px)
             if (click, console.stamp_s) != self._refused_click:
-                if not self._on_image(click) and self._on_the_vein(click) is None:
+                off_image = self._on_image(click)
+                if off_image or self._on_the_vein(click) is None:  # refused: the skill keeps waiting
                     self._refused_click = (click, console.stamp_s)
-                    _log.warning("goal_refused", goal_px=[round(c, 1) for c in click], why="not on a vein")
+                    self._refused_why = off_image or "not on a vein"
+                    _log.warning("goal_refused", goal_px=[round(c, 1) for c in click], why=self._refused_why)
                 else:
                     goal = click
         self.waiting_for_operator = goal is None
@@ -85,8 +88,11 @@ class WaitForGoal(Skill):
             self.feedback_message = "waiting for a goal (click the console or pass --goal X,Y)"
             if self._refused_click is not None:
                 (u, v), _ = self._refused_click
-                self.feedback_message = (f"click ({u:.1f}, {v:.1f}) px is not on a vein (no vessel within 4 px): "
-                                         "click on a vein (or run with --allow-off-vein)")
+                if self._refused_why != "not on a vein":
+                    self.feedback_message = f"click refused: {self._refused_why}: click inside the image"
+                else:
+                    self.feedback_message = (f"click ({u:.1f}, {v:.1f}) px is not on a vein (no vessel within "
+                                             "4 px): click on a vein (or run with --allow-off-vein)")
             return py_trees.common.Status.RUNNING
         problem = self._on_image(goal)
         if problem:
