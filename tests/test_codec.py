@@ -12,6 +12,7 @@ import uuid
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -325,7 +326,11 @@ MALFORMED: list[tuple[str, bytes, type, list[str]]] = [
     ("frame-bad-encoding", _with(_FRAME_PAYLOAD, encoding="rgb16"), Frame, ["'encoding'", "'rgb16'"]),
     ("frame-zero-px-per-mm", _with(_FRAME_PAYLOAD, px_per_mm=0.0), Frame, ["'px_per_mm'", "positive"]),
     ("frame-bad-jpeg", _rebuild(_JPEG_PAYLOAD, blob=b"\xff\xd8garbage"), Frame, ["'image'", "JPEG"]),
-    ("frame-jpeg-size-mismatch", _with(_JPEG_PAYLOAD, height=50), Frame, ["'image'", "(50, 64, 3)"]),
+    ("frame-jpeg-size-mismatch", _with(_JPEG_PAYLOAD, height=50), Frame, ["'image'", "64x50 JPEG", "64x48"]),
+    # a small blob that decodes huge is refused from its own size field, before decoding (review, session 17)
+    ("frame-jpeg-bomb", _rebuild(_JPEG_PAYLOAD, blob=cv2.imencode(".jpg", np.zeros((4000, 4000), np.uint8),
+                                                                  [cv2.IMWRITE_JPEG_QUALITY, 10])[1].tobytes()),
+     Frame, ["'image'", "expected a 64x48 JPEG", "4000x4000"]),
     ("description-short-trocar", _with(encode(RobotDescription("<robot/>", (0.0, 0.0, 0.0))), trocar_m=[1.0]),
      RobotDescription, ["RobotDescription", "'trocar_m'", "3 numbers"]),
     ("json-data-not-object", _with(encode(JsonMessage("truth", {})), data=[1]), JsonMessage,
@@ -437,6 +442,19 @@ def test_unchecked_encode_crafts_payloads_a_decoder_rejects() -> None:
 
 
 # ------------------------------------------------------------------------------------------ speed
+
+
+@pytest.mark.parametrize("field", ["dq", "stamp_s"])
+def test_an_integer_too_large_for_a_float_is_a_named_field_error(field: str) -> None:
+    # it raised OverflowError from encode, and decoded to an error that named no field (review, session 17)
+    huge = 10**400
+    values = {"seq": 1, "stamp_s": 0.0, "deadline_s": 1.0, "dq": (1.0,), "sender": "x"}
+    values[field] = (huge,) if field == "dq" else huge
+    message = RobotCommand(**values)  # type: ignore[arg-type]
+    with pytest.raises(WireError, match=f"field '{field}': expected"):
+        encode(message)
+    decoded = decode(encode(message, unchecked=True), RobotCommand)
+    assert isinstance(decoded, WireError) and f"field '{field}': expected" in str(decoded), decoded
 
 
 def test_bench_frame_640x480_bgr_encode_decode(benchmark: Any) -> None:

@@ -364,11 +364,12 @@ def test_a_damaged_chunk_is_reported_as_corrupt(recorded: tuple[Path, dict], tmp
     damaged = tmp_path / "flip.mcap"
     damaged.write_bytes(bytes(data))
     rec = read_recording(damaged)  # read as complete and intact before
-    assert not rec.complete and rec.corrupt and "crc" in rec.problem.lower()
+    # the chunk's checksum, or its decompressor first (where the bytes fall decides), finds the damage
+    assert not rec.complete and rec.corrupt and rec.problem, rec.problem
     assert rec.count("/rvc/robot/state") < read_recording(recorded[0]).count("/rvc/robot/state")
     proc = _cli("report", str(damaged), "--out", str(tmp_path / "r"))
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "flip.mcap is corrupt (crc validation failed" in proc.stdout
+    assert "flip.mcap is corrupt (" in proc.stdout and "Traceback" not in proc.stderr
 
 
 def test_the_complete_copy_of_a_trial_is_the_one_reported(recorded: tuple[Path, dict], tmp_path: Path) -> None:

@@ -350,13 +350,14 @@ def test_unparsable_config_file_is_a_usage_error(tmp_path: Path) -> None:
         open_session(TransportConfig(config_file=bad))
 
 
-def test_listen_endpoint_in_use_is_a_device_error_naming_it() -> None:
+def test_listen_endpoint_in_use_is_a_usage_error_naming_it() -> None:
+    # bad input (exit 2), as the console's --port in use is: another process holds the port
     ep = loopback_endpoint()
     first = open_session(TransportConfig(listen=(ep,)))
     try:
-        with pytest.raises(DeviceError) as err:
+        with pytest.raises(UsageError) as err:
             open_session(TransportConfig(listen=(ep,)))
-        assert ep in str(err.value)
+        assert f"--listen {ep}: address already in use" in str(err.value)
     finally:
         first.close()
 
@@ -405,3 +406,29 @@ def test_transport_flags_build_a_config() -> None:
     assert TransportConfig.from_args(args) == TransportConfig(
         connect=("tcp/127.0.0.1:1", "tcp/127.0.0.1:2"), listen=("tcp/127.0.0.1:3",),
         config_file=Path("z.json5"), ns="x")
+
+
+def test_a_refused_request_is_answered_at_once_not_at_the_queriers_timeout() -> None:
+    # The refusal's traceback held the query, so the get only ended at its timeout (review, session 17).
+    from rvc_bt.transport.bus import serve_requests
+    from rvc_bt.transport.codec import encode
+
+    ep = loopback_endpoint()
+    server = open_session(TransportConfig(listen=(ep,)))
+    client = open_session(TransportConfig(connect=(ep,)))
+    queryable = serve_requests(server, "t/control", JsonMessage, lambda request: request)
+    try:
+        good = encode(JsonMessage(kind="c", data={"op": "status"}))
+        assert wait_until(lambda: any(r.ok is not None for r in client.get("t/control", payload=good,
+                                                                             timeout=1.0)), 10.0)
+        timeout_s = 30.0
+        for payload in (b"junk", b"RVCW\x02\x00\x08\x00\x02\x00\x00\x00{}"):
+            began = time.monotonic()
+            replies = list(client.get("t/control", payload=payload, timeout=timeout_s))
+            took_s = time.monotonic() - began
+            assert [r.err is not None for r in replies] == [True], replies
+            assert took_s < timeout_s / 2, f"the get ended after {took_s:.1f} s (its timeout: {timeout_s} s)"
+    finally:
+        queryable.undeclare()
+        client.close()
+        server.close()

@@ -57,3 +57,29 @@ def test_truth_metrics_clone_counts_on_its_own() -> None:
     twin.update(np.zeros(3), step, 0.5, 1e-6)
     assert twin.counts["contact"] == 1 and twin.first_contact_s == 0.5
     assert metrics.counts["contact"] == 0 and metrics.first_contact_s is None and metrics.max_force_n == 0.0
+
+
+def test_a_well_formed_envelope_around_a_bad_record_is_counted_not_kept() -> None:
+    # `{"events": 5}` on the truth key failed `rvc-bt run` after a successful trial (review, session 17)
+    endpoint, keys = loopback_endpoint(), Keys("rvc")
+    device = open_session(TransportConfig(listen=(endpoint,)))
+    viewer = open_session(TransportConfig(connect=(endpoint,)))
+    monitor = TruthMonitor(viewer, keys)
+    publisher = TypedPublisher(device, keys.sim_truth, reliable_delivery=True)
+    good = {"step": 1, "stamp_s": 1 / 60.0, "nominal_tip_m": [0.0, 0.0, 1e-4], "tip_px": [1.0, 2.0],
+            "rcm_error_m": 1e-7, "events": []}
+    bad = [{"events": 5}, {**good, "events": [5]}, {**good, "stamp_s": "soon"}, {**good, "nominal_tip_m": [0.0]},
+           {**good, "tip_px": "here"}, {**good, "rcm_error_m": [1]}, {**good, "events": [{"type": 3, "stamp_s": 0}]}]
+    try:
+        assert publisher.wait_for_subscribers(5.0)
+        for rec in bad:
+            publisher.put(JsonMessage(kind="truth", data=rec))
+        publisher.put(JsonMessage(kind="truth", data=good))
+        assert wait_until(lambda: len(monitor.records) == 1, 5.0), monitor.records
+        assert wait_until(lambda: monitor.malformed == len(bad), 5.0), monitor.malformed
+        assert monitor.events == [] and monitor.rcm_error_max_um() == 1e-7 * 1e6
+    finally:
+        monitor.close()
+        publisher.close()
+        viewer.close()
+        device.close()

@@ -47,6 +47,9 @@ class TruthMonitor:
             if not isinstance(message, JsonMessage):
                 self.malformed += 1
             elif message.kind == "truth":
+                if _truth_problem(message.data) is not None:  # a well-formed envelope around a bad record
+                    self.malformed += 1
+                    continue
                 self._records.append(message.data)
                 self._events.extend(message.data.get("events", []))
         self._raw.clear()
@@ -88,6 +91,32 @@ class TruthMonitor:
     def rcm_error_max_um(self) -> float | None:
         values = [float(r["rcm_error_m"]) for r in self.records if r.get("rcm_error_m") is not None]
         return max(values) * 1e6 if values else None
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _is_vector(value: Any, n: int) -> bool:
+    return isinstance(value, list) and len(value) == n and all(_is_number(v) for v in value)
+
+
+def _truth_problem(data: dict[str, Any]) -> str | None:
+    """What is wrong with a truth record's fields that `summarize_run` reads (None when nothing is): a record
+    that fails here is counted as malformed and skipped, so it cannot fail the trial's summary."""
+    if not _is_number(data.get("stamp_s")):
+        return "stamp_s: expected a number"
+    if not _is_vector(data.get("nominal_tip_m"), 3):
+        return "nominal_tip_m: expected 3 numbers"
+    if data.get("tip_px") is not None and not _is_vector(data["tip_px"], 2):
+        return "tip_px: expected 2 numbers or null"
+    if data.get("rcm_error_m") is not None and not _is_number(data["rcm_error_m"]):
+        return "rcm_error_m: expected a number or null"
+    events = data.get("events", [])
+    if not isinstance(events, list) or not all(isinstance(e, dict) and isinstance(e.get("type"), str)
+                                               and _is_number(e.get("stamp_s")) for e in events):
+        return "events: expected a list of {type, stamp_s, ...}"
+    return None
 
 
 def summarize_run(truth: TruthMonitor, shared: dict[str, Any], px_per_mm: float) -> dict[str, Any]:

@@ -131,6 +131,8 @@ def read_recording(path: str | Path) -> Recording:
         # cut short (a crash, even inside the index at the end): keep what was read
         except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
             problem = f"{type(exc).__name__}: {exc}"
+        except Exception as exc:  # the chunk's decompressor refused it (zstd, lz4): damaged, keep what was read
+            corrupt, problem = True, f"{type(exc).__name__}: {exc}"
     for msgs in topics.values():
         msgs.sort(key=lambda item: item[0])
     if not meta and topics.get("/rvc/meta"):

@@ -203,11 +203,12 @@ class TypedPublisher:
         status = self._pub.matching_status
         return bool(getattr(status, "matching", status))
 
-    def wait_for_subscribers(self, timeout_s: float) -> bool:
-        """Block until a matching subscriber exists or `timeout_s` passes; returns whether one does."""
+    def wait_for_subscribers(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
+        """Block until a matching subscriber exists, `timeout_s` passes or `stop` is set; returns whether one
+        does (a signal handler sets `stop`: a driver waiting for a viewer still stops at once)."""
         deadline = time.monotonic() + timeout_s
         while not self.has_subscribers():
-            if time.monotonic() >= deadline:
+            if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
                 return False
             time.sleep(0.01)
         return True
@@ -303,6 +304,15 @@ def _declare(session: zenoh.Session, key: str, answer: Callable[[zenoh.Query], o
     warn = RateLimitedLog(_log)
 
     def on_query(query: zenoh.Query) -> None:
+        try:
+            _reply(query)
+        finally:
+            # The querier's get ends when the query is dropped. An exception's traceback holds this frame and
+            # the query, so without this a refused request kept the querier waiting out its whole timeout.
+            with contextlib.suppress(Exception):
+                query.drop()
+
+    def _reply(query: zenoh.Query) -> None:
         try:
             payload = encode(answer(query))
         except Exception as exc:  # reported to the querier instead

@@ -171,7 +171,10 @@ def _real(value: Any) -> float | None:
         return value if math.isfinite(value) else None
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return None
-    out = float(value)
+    try:
+        out = float(value)
+    except OverflowError:  # an integer of hundreds of digits: no float holds it, so it is not finite
+        return None
     return out if math.isfinite(out) else None
 
 
@@ -628,12 +631,49 @@ def _parse_header(raw: memoryview, json_message: bool) -> tuple[Any, bool] | str
         return f"header: expected a UTF-8 JSON object, got undecodable text ({exc})"
 
 
+#: JPEG start-of-frame markers (baseline, extended, progressive, lossless, ...): SOF0..SOF15 but DHT (C4),
+#: JPG (C8) and DAC (CC), which share the range.
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def jpeg_size(blob: bytes | memoryview) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's start-of-frame segment, without decoding it; None when no such segment
+    is found before the scan (not a JPEG, or a damaged one: OpenCV then refuses it)."""
+    data = bytes(blob[:65536]) if len(blob) > 65536 else bytes(blob)  # the headers come first
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # standalone markers: no length
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if marker in _SOF_MARKERS:
+            if i + 9 > len(data):
+                return None
+            return int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+        if marker == 0xDA:  # start of scan: no frame header before it
+            return None
+        i += 2 + length
+    return None
+
+
 def _decode_frame(header: dict[str, Any], blob: memoryview) -> Frame | str:
     fields = _fields_frame_header(header)
     width, height = fields["width"], fields["height"]
     if fields["encoding"] == "jpeg":
         jpeg_of = _str(header, "jpeg_of", ("mono8", "bgr8"))
         flag = cv2.IMREAD_GRAYSCALE if jpeg_of == "mono8" else cv2.IMREAD_COLOR
+        size = jpeg_size(blob)
+        if size is not None and size != (width, height):  # refused before decoding: a small blob can be huge
+            return (f"field 'image': expected a {width}x{height} JPEG (the header's size), got one of "
+                    f"{size[0]}x{size[1]}")
         image = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), flag) if len(blob) else None
         if image is None:
             return f"field 'image': expected JPEG data, got {len(blob)} bytes OpenCV cannot decode"
