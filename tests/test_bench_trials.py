@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from rvc_bt.bench.latency import bench_latency
-from rvc_bt.bench.trials import bench_trials, trials_table
+from rvc_bt.bench.trials import bench_trials, trial_statistics, trials_table
 from rvc_bt.errors import UsageError
 from rvc_bt.recording.reader import read_recording
 
@@ -97,3 +97,16 @@ def test_bench_latency_runs_three_eyes_unless_told(monkeypatch: pytest.MonkeyPat
     assert bench.run(parser.parse_args(["latency", "--trials", "1"])) == 1
     assert parser.parse_args(["trials"]).trials is None  # resolved to DEFAULT_TRIALS by run()
     assert bench.DEFAULT_TRIALS == 200
+
+
+def test_aborted_trials_do_not_count_as_fast_procedures() -> None:
+    # two trials aborted at 1.7 s read "duration median 1.7" beside the 20 s target (review, session 17)
+    results = [{"seed": 0, "outcome": "success", "duration_s": 8.5, "xy_error_um": 1.0},
+               {"seed": 1, "outcome": "failure", "duration_s": 1.7, "xy_error_um": 3.0},
+               {"seed": 2, "outcome": "success", "duration_s": 9.5, "xy_error_um": None}]
+    stats = trial_statistics(results, 3)
+    assert stats["duration_s"]["n"] == 2 and stats["duration_s"]["median"] == 9.0
+    assert stats["duration_s_all_trials"]["n"] == 3
+    assert stats["xy_error_um"]["n"] == 2  # measured where the needle landed, failed or not
+    assert stats["successes"] == 2 and stats["failures"] == [1]
+    assert stats["success_rate"] == pytest.approx(2 / 3)

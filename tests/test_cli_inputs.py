@@ -48,8 +48,13 @@ def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     # an external simulator's eye moves as it was started: --motion here would be silently ignored
     (["--motion", "50,0.3", "--connect", "tcp/127.0.0.1:7999"],
      "--motion 50,0.3: eye motion belongs to the simulator; with --connect start it as `rvc-bt sim --motion"),
+    # the embedded simulator refused these unseen: "did not become ready", exit 1 (review, session 17)
+    (["--ns", "a b"], "--ns: namespace 'a b': contains forbidden characters"),
+    (["--ns", ""], "--ns: namespace: expected a non-empty string"),
+    (["--console", "99999"], "--console 99999: expected a port 0..65535"),
 ], ids=["duration-nan", "duration-negative", "duration-zero", "duration-inf", "motion-malformed",
-        "motion-out-of-range", "seed-negative", "motion-negative-list", "motion-with-connect"])
+        "motion-out-of-range", "seed-negative", "motion-negative-list", "motion-with-connect", "ns-space",
+        "ns-empty", "console-port"])
 def test_run_refuses_bad_values_before_a_simulator_starts(flags: list[str], words: str, nothing_starts: list[str],
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     err = _refused(["run", TREE, "--no-record", *flags], capsys)
@@ -78,6 +83,7 @@ def test_run_refuses_record_together_with_no_record(nothing_starts: list[str],
     (["trials", "--motion", "abc"], "--motion 'abc'"),
     (["latency", "--trials", "0"], "--trials 0"),
     (["soak", "--trials", "0"], "--trials 0"),
+    (["soak", "--trials", "1"], "--trials 1: expected an integer >= 2"),  # no growth after one trial to measure
     # a flag the chosen bench does not read is refused, not silently ignored
     (["mpc", "--tree", "trees/x.yaml", "--workers", "2"],
      "bench mpc does not use --tree (used by bench trials, latency, soak), --workers (used by bench trials)"),
@@ -87,7 +93,8 @@ def test_run_refuses_record_together_with_no_record(nothing_starts: list[str],
     (["soak", "--no-record"], "bench soak does not use --no-record"),
     (["trials", "--duration", "5"], "bench trials does not use --duration (used by bench sim)"),
 ], ids=["mpc-procedures", "mpc-horizon", "mpc-seed", "sim-duration-nan", "sim-duration-negative", "sim-repeat",
-        "trials-trials", "trials-workers", "trials-motion", "latency-trials", "soak-trials", "mpc-unused",
+        "trials-trials", "trials-workers", "trials-motion", "latency-trials", "soak-trials", "soak-one-trial",
+        "mpc-unused",
         "sim-unused", "mpc-set", "latency-unused", "soak-unused", "trials-unused"])
 def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, nothing_starts: list[str],
                                                    capsys: pytest.CaptureFixture[str]) -> None:
@@ -120,17 +127,22 @@ def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, 
     (["eval", "puncture", "--speed-mm-s", "nan"], "--speed-mm-s nan"),
     (["run", "{folder}"], "is a folder, not a tree file"),
     (["run", "{folder}/none.yaml"], "none.yaml: no such tree file"),
+    (["train", "puncture", "--data", "{folder}", "--out", "w.pt", "--seed", "-1"], "--seed -1"),
+    (["calibrate-contact", "{folder}/rec.mcap"], "not a readable JSON recording"),
+    (["calibrate", "--check", "{folder}/rec.mcap", "--connect", "tcp/127.0.0.1:7999", "--ns", "a b"],
+     "--ns: namespace 'a b'"),
 ], ids=["eval-gamma-nan", "eval-gamma-above-1", "calibrate-contact-within-nan", "calibrate-contact-runs",
         "calibrate-contact-seed", "calibrate-contact-json-folder", "calibrate-contact-save-folder",
         "train-minutes-nan", "train-threads", "train-aux-nan", "train-out-unwritable", "train-json-folder",
         "watch-timeout-nan", "watch-timeout-negative", "dataset-out-file", "dataset-seed", "eval-puncture-gamma",
         "eval-tip-weights", "eval-puncture-weights-missing", "eval-puncture-speed-nan", "run-folder",
-        "run-missing-tree"])
+        "run-missing-tree", "train-seed-negative", "calibrate-contact-binary-file", "calibrate-ns"])
 def test_other_commands_refuse_bad_values_before_working(
         argv: list[str], words: str, nothing_starts: list[str], tmp_path: Path,
         capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     (tmp_path / "x.pt").write_text("a file where a folder is needed")
+    (tmp_path / "rec.mcap").write_bytes(b"\x89MCAP0\r\n" + bytes(range(256)))  # binary: not UTF-8 text
     argv = [a.replace("{folder}", str(tmp_path)) for a in argv]
     err = _refused(argv, capsys)
     assert words in err

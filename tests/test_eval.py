@@ -83,3 +83,27 @@ def test_cli_calibrate_check_refuses_a_mismatched_file(tmp_path: Path, capsys: p
     assert main(["calibrate", "--check", str(path), "--seed", "5"]) == 2
     err = capsys.readouterr().err
     assert str(path) in err and "800x600" in err and "640x480" in err
+
+
+def test_a_harness_that_cannot_reach_its_simulator_lets_the_process_exit() -> None:
+    # Its Zenoh session stayed open, and `eval --connect` to a dead endpoint never exited (review, session 17).
+    import subprocess
+    import sys
+
+    code = ("from rvc_bt.evaluation.harness import SimHarness\n"
+            "try:\n"
+            "    SimHarness(0, connect=['tcp/127.0.0.1:9'], timeout_s=1.0)\n"
+            "except Exception as exc:\n"
+            "    print(type(exc).__name__)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == "DeviceError", proc.stderr[-1500:]
+
+
+def test_a_lowering_that_never_ran_has_no_duration() -> None:
+    from rvc_bt.evaluation.contact_eval import LoweringRun
+    from rvc_bt.stats import summarize
+
+    broken = LoweringRun(seed=1, device_error=True)
+    assert math.isnan(broken.duration_s)  # it counted as 0 s in the lowering-time statistic
+    ran = LoweringRun(seed=2, duration_s=3.0)
+    assert summarize(r.duration_s for r in (broken, ran))["n"] == 1

@@ -195,3 +195,10 @@ def test_closed_loop_puncture_evaluation_reports_the_design_keys() -> None:
         assert r["missed"] == (r["punctured"] and not r["detected"])
     assert summary["false_punctures"] == sum(r["false_puncture"] for r in done)
     assert summary["missed"] == sum(r["missed"] for r in done)
+    # delays count from the first frame that shows the puncture, as the held-out evaluation does: a
+    # detection on that frame is 0 (it read 1); a false puncture has none (it read -1)
+    for r in done:
+        stopped_after = r["detected"] and not r["false_puncture"] and r["punctured"]
+        assert (r["detect_delay_frames"] is not None) == stopped_after, r
+        if stopped_after:
+            assert 0 <= r["detect_delay_frames"] <= 3, r

@@ -80,6 +80,19 @@ def test_the_time_limit_writes_a_checkpoint_that_resumes_exactly(data: PunctureD
     assert first.losses + rest.losses == whole.losses  # bit-exact against the uninterrupted run
 
 
+def test_a_training_stopped_at_the_time_limit_does_not_replace_the_weights(
+        data: PunctureDataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # it wrote 1 step of 50 over --out and reported success (review, session 17)
+    out = tmp_path / "w.pt"
+    out.write_bytes(b"the shipped weights")
+    with monkeypatch.context() as patch:
+        patch.setattr(training.time, "monotonic", _Clock())
+        summary = train_and_save(data, out, _config(max_minutes=5.5 / 60.0))
+    assert summary["stopped_early"] and not summary["weights_written"] and summary["steps_done"] == 5
+    assert out.read_bytes() == b"the shipped weights"
+    assert int(torch.load(tmp_path / "w.ckpt", weights_only=True)["step"]) == 5  # the rerun resumes from it
+
+
 def test_ctrl_c_finishes_the_step_writes_a_checkpoint_and_stops(data: PunctureDataset, tmp_path: Path,
                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     lr = training._lr

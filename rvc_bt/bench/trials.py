@@ -192,32 +192,37 @@ def bench_trials(trials: int, seed: int, tree: Path, motion: str | None, out_dir
     results.sort(key=lambda r: r["seed"])
     wall_s = time.monotonic() - started
 
-    def values(key: str) -> list[float]:
-        return [float(r[key]) for r in results if r.get(key) is not None]
+    summary: dict[str, Any] = {"trials": trials, "seed": seed, "tree": str(tree), "overrides": list(overrides),
+                               "motion": motion, **trial_statistics(results, trials), "wall_s": wall_s,
+                               "workers": workers, "per_trial": results}
+    (out_dir / "bench_trials.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def trial_statistics(results: list[dict[str, Any]], trials: int) -> dict[str, Any]:
+    """The bench's statistics of per-trial summaries (`rvc-bt run`'s) of `trials` trials asked for: successes,
+    the numbers' statistics, safety counts and the failed seeds. XY error and overshoots count every trial
+    that measured them; the duration counts successful trials only (an aborted trial ends early and would
+    pass for a fast one)."""
+
+    def values(key: str, only_successes: bool = False) -> list[float]:
+        return [float(r[key]) for r in results
+                if r.get(key) is not None and (not only_successes or r.get("outcome") == "success")]
 
     successes = sum(r.get("outcome") == "success" for r in results)
-    summary: dict[str, Any] = {
-        "trials": trials,
-        "seed": seed,
-        "tree": str(tree),
-        "overrides": list(overrides),
-        "motion": motion,
+    return {
         "successes": successes,
         "success_rate": successes / trials,
         "xy_error_um": summarize(values("xy_error_um")),
         "contact_overshoot_um": summarize(values("contact_overshoot_um")),
         "puncture_overshoot_um": summarize(values("puncture_overshoot_um")),
-        "duration_s": summarize(values("duration_s")),
+        "duration_s": summarize(values("duration_s", only_successes=True)),
+        "duration_s_all_trials": summarize(values("duration_s")),
         "double_punctures": sum(bool(r.get("double_puncture")) for r in results),
         "tissue_damage": sum(bool(r.get("tissue_damage")) for r in results),
         "rcm_error_max_um": max(values("rcm_error_max_um"), default=None),
-        "wall_s": wall_s,
-        "workers": workers,
         "failures": [r["seed"] for r in results if r.get("outcome") != "success"],
-        "per_trial": results,
     }
-    (out_dir / "bench_trials.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
 
 
 def _stat(stat: dict[str, Any]) -> str:

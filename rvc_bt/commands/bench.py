@@ -97,7 +97,8 @@ def _check_flags(args: argparse.Namespace) -> None:
     positive_finite("--duration", args.duration)
     int_at_least("--repeat", args.repeat, 1)
     if args.trials is not None:
-        int_at_least("--trials", args.trials, 1)
+        # soak measures growth after the first trial: one trial has none to measure
+        int_at_least("--trials", args.trials, 2 if args.which == "soak" else 1)
     if args.workers is not None:  # 0 would silently mean "one per core"
         int_at_least("--workers", args.workers, 1)
     if args.motion is not None:  # the simulator child's refusal would only read "did not become ready"

@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"train puncture: --aux-weight must be a finite number >= 0, got {args.aux_weight}")
     positive_finite("--max-minutes", args.max_minutes)
     int_at_least("--threads", args.threads, 1)
+    int_at_least("--seed", args.seed, 0)  # NumPy's seed sequence takes non-negative seeds only
     # checked before the data is read: an output that fails after the training would lose its summary
     writable_file("--out", args.out)
     if args.json:
@@ -53,6 +54,12 @@ def run(args: argparse.Namespace) -> int:
     config = TrainConfig(**kwargs)
     summary = train_and_save(data, args.out, config, validation, progress=not args.no_progress)
     done, resumed = summary["steps_done"], summary.get("resumed_from_step", 0)
+    if not summary["weights_written"]:
+        print(f"{args.out}: not written: stopped at the --max-minutes limit after {done} of {config.steps} steps; "
+              f"{summary['checkpoint']} keeps them: run the same command again to resume")
+        if args.json:
+            write_summary("--json", args.json, summary)
+        return 1
     steps = f"steps {resumed + 1}–{done} of {config.steps}" if resumed else f"{done} steps"
     print(f"{args.out}: {steps} in {summary['wall_s'] / 60:.1f} min, "
           f"loss {_num(summary['loss_first50'], '.3f')} → {_num(summary['loss_last50'], '.3f')}"

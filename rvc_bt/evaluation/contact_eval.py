@@ -46,7 +46,7 @@ class LoweringRun:
     missed: bool = False
     punctured: bool = False
     overshoot_um: float = math.nan
-    duration_s: float = 0.0
+    duration_s: float = math.nan  # simulated lowering time; NaN (left out of the statistic) when none ran
     note: str = ""
     drops: list[float] = field(default_factory=list)
     in_contact: list[bool] = field(default_factory=list)

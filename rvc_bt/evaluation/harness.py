@@ -57,13 +57,16 @@ class SimHarness:
             endpoint = free_loopback_endpoint()
             self._proc = start_simulator(["--seed", str(seed), "--listen", endpoint])
             endpoints = [endpoint]
+        client: SimClient | None = None
         try:
-            self.client = SimClient(endpoints, digest_frames=False)
+            self.client = client = SimClient(endpoints, digest_frames=False)
             self.client.wait_ready(timeout_s)
             self.description = query(self.client.session, self.client.keys.robot_description, RobotDescription,
                                      timeout_s)
             self.camera = query(self.client.session, self.client.keys.camera_info, CameraInfo, timeout_s)
         except BaseException:
+            if client is not None:  # its session's threads would keep the process from ever exiting
+                client.close()
             self._stop_process()
             raise
         self.robot = RobotModel(self.description)

@@ -109,7 +109,9 @@ def run_insertion(h: SimHarness, detector: PunctureDetector, speed_m_s: float = 
             if reading.detected:
                 run.detected = True
                 run.false_puncture = not punctured
-                fired_frame = frames_after
+                # frames after the first one that shows the puncture (0: on it), as training's held-out
+                # evaluation counts from the first positive frame; -1 would be a false puncture (None then)
+                fired_frame = frames_after - 1 if punctured else None
                 return True
         if s.truth.get("metrics", {}).get("counts", {}).get("double_puncture", 0):
             return True

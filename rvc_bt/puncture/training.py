@@ -346,7 +346,8 @@ def _auc(scores: NDArray[np.float64], labels: NDArray[np.bool_]) -> float | None
 
 def train_and_save(data: PunctureDataset, out: Path, config: TrainConfig, validation: PunctureDataset | None = None,
                    progress: bool = False) -> dict[str, Any]:
-    """Train, evaluate on `validation` (held-out eyes) when given, and write the weights to `out`.
+    """Train, evaluate on `validation` (held-out eyes) when given, and write the weights to `out`; a training
+    stopped at its time limit writes none (`weights_written` False: its checkpoint resumes it).
 
     Raises:
         UsageError: before any training, when `validation`'s crops do not fit the network (besides
@@ -368,6 +369,12 @@ def train_and_save(data: PunctureDataset, out: Path, config: TrainConfig, valida
         "loss_last50": float(np.mean(result.losses[-50:])) if result.losses else None,
         "bce_last50": float(np.mean(result.bce[-50:])) if result.bce else None,
     }
+    summary["weights_written"] = not result.stopped_early
+    if result.stopped_early:  # a part of the training must not replace `out` (the shipped weights, say)
+        summary["checkpoint"] = str(checkpoint)
+        _log.warning("puncture weights not written: stopped at the time limit", out=str(out),
+                     steps=result.steps_done, of=config.steps, checkpoint=str(checkpoint))
+        return summary
     if validation is not None:
         summary["validation"] = {"seed": validation.manifest.get("seed"),
                                  "sha256": validation.manifest.get("sha256"),
