@@ -129,6 +129,7 @@ def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, 
     (["run", "{folder}/none.yaml"], "none.yaml: no such tree file"),
     (["train", "puncture", "--data", "{folder}", "--out", "w.pt", "--seed", "-1"], "--seed -1"),
     (["calibrate-contact", "{folder}/rec.mcap"], "not a readable JSON recording"),
+    (["run", TREE, "--no-record", "--weights", "w.pt"], "runs no puncture detector"),  # it went unused, unsaid
     (["calibrate", "--check", "{folder}/rec.mcap", "--connect", "tcp/127.0.0.1:7999", "--ns", "a b"],
      "--ns: namespace 'a b'"),
 ], ids=["eval-gamma-nan", "eval-gamma-above-1", "calibrate-contact-within-nan", "calibrate-contact-runs",
@@ -136,7 +137,8 @@ def test_bench_refuses_bad_values_before_measuring(argv: list[str], words: str, 
         "train-minutes-nan", "train-threads", "train-aux-nan", "train-out-unwritable", "train-json-folder",
         "watch-timeout-nan", "watch-timeout-negative", "dataset-out-file", "dataset-seed", "eval-puncture-gamma",
         "eval-tip-weights", "eval-puncture-weights-missing", "eval-puncture-speed-nan", "run-folder",
-        "run-missing-tree", "train-seed-negative", "calibrate-contact-binary-file", "calibrate-ns"])
+        "run-missing-tree", "train-seed-negative", "calibrate-contact-binary-file", "run-weights-unused",
+        "calibrate-ns"])
 def test_other_commands_refuse_bad_values_before_working(
         argv: list[str], words: str, nothing_starts: list[str], tmp_path: Path,
         capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:

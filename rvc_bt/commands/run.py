@@ -122,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.tree}: no such tree file")
     _check_flags(args)
     tree = load_tree(args.tree, args.overrides)  # TreeError (exit 2) before anything moves
+    if args.weights is not None and weights_used(tree, args.weights) is None:  # as eval refuses unused flags
+        raise UsageError(f"--weights {args.weights}: {args.tree} runs no puncture detector (no node needs it); "
+                         "leave --weights out")
     networked = bool(args.connect or args.zenoh_config)
     seed = _known_seed(args, networked)
     recording = _recording_path(args, tree.name, seed)
