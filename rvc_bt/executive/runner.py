@@ -116,10 +116,11 @@ class Executive:
                     break
                 # A tree without a RobotOK guard running would go on after a reset. While a skill waits for the
                 # operator (a goal click) nothing moves: the e-stop stays latched, and the wait goes on.
-                if state.mode == "estopped" and not _waits_for_operator(self.root):
+                waiting = _waits_for_operator(self.root)  # one walk of the tree a tick, for both checks
+                if state.mode == "estopped" and not waiting:
                     status, reason = "failure", f"e-stop engaged (robot state seq {state.seq}): the trial stops here"
                     break
-                if budget.spent(state.stamp_s, _waits_for_operator(self.root)):
+                if budget.spent(state.stamp_s, waiting):
                     status, reason = "timeout", budget.describe()
                     break
         except KeyboardInterrupt:
